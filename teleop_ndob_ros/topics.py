@@ -74,3 +74,10 @@ GRAPH_TOPICS: tuple[Topic, ...] = (
 )
 
 BY_NAME: dict[str, Topic] = {t.name: t for t in GRAPH_TOPICS}
+
+PARAMETER_EVENTS = Topic(
+    '/parameter_events', 'rcl_interfaces/msg/ParameterEvent',
+    "every node's accepted parameter changes (rclpy publishes them): live gains L, p1, p2",
+    pub_depth=1000, sub_depth=1000)
+#: Topics the recorder records besides the graph's data: what changed during the run.
+RECORDED_EXTRA: tuple[Topic, ...] = (PARAMETER_EVENTS,)

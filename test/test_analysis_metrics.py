@@ -13,7 +13,12 @@ from rosbags.rosbag2 import Writer as RosbagsWriter
 from rosbags.typesys import Stores, get_typestore
 
 from teleop_ndob_ros import cli, topics
-from teleop_ndob_ros.analysis.metrics import AnalysisError, bag_metrics, rig_from_params_yaml
+from teleop_ndob_ros.analysis.metrics import (
+    BAG_KEYS,
+    AnalysisError,
+    bag_metrics,
+    rig_from_params_yaml,
+)
 from teleop_ndob_ros.analysis.record import (
     params_yaml_text,
     record_result,
@@ -59,7 +64,8 @@ def test_metrics_of_recorded_bag_equal_simulate_json(
     assert 'notes' not in got, got.get('notes')
     for key, value in sim.items():
         assert got[key] == value, key  # exact: the same floats, not approximately
-    assert set(got) == set(sim)
+    assert set(got) == set(sim) | set(BAG_KEYS)
+    assert len(got['segments']) == 1 and got['alignment']['slave_used_share'] == 1.0
 
 
 def test_t_from_flag_equals_simulate_t_from(short_run: tuple[Any, Any, Path]) -> None:

@@ -257,7 +257,8 @@ def test_console_script_closes_the_bag_on_sigint(tmp_path: Path, domain_id: int)
             proc.wait()
     with BagReader(bag) as r:
         assert not r.incomplete, r.problems
-        assert set(r.topics) == {'/' + t.name.lstrip('/') for t in topics.GRAPH_TOPICS}
+        assert set(r.topics) == {'/' + t.name.lstrip('/') for t in (
+            *topics.GRAPH_TOPICS, *topics.RECORDED_EXTRA)}
     again = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
     assert again.returncode == 2
     assert again.stderr.count('\n') == 1 and 'already exists' in again.stderr

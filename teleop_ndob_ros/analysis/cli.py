@@ -48,18 +48,64 @@ def within_bounds_line(m: dict[str, Any]) -> str:
             f'{why}')
 
 
+def _g(v: Any, fmt: str = '.3e') -> str:
+    return '-' if v is None else format(v, fmt)
+
+
+def bag_lines(m: dict[str, Any]) -> list[str]:
+    """What ``metrics BAG`` adds below the table: the slave's timing and alignment, the
+    commands and the estimate, the estimation error when unknown, and each gain segment
+    when there are several (keys :data:`~.metrics.BAG_KEYS`)."""
+    from .segments import matrix_text
+
+    out = []
+    st, al = m.get('slave_timing') or {}, m.get('alignment') or {}
+    if st:
+        out.append(f"slave: {_g(st.get('rate_hz'), '.6g')} Hz from its stamps "
+                   f"(rig rate_hz {m['rate_hz']:g}), jitter rms "
+                   f"{_g(st.get('jitter_rms_us'), '.1f')} us, p99 "
+                   f"{_g(st.get('jitter_p99_us'), '.1f')} us")
+    if al:
+        out.append(f"alignment: {al['aligned']} of {al['master_samples']} master samples, "
+                   f"{al['slave_used']} of {al['slave_samples']} slave samples used "
+                   f"({al['slave_used_share']:.1%}), {al['interpolated']} interpolated "
+                   f"linearly in time")
+    for key, what in (('commands', 'commands tau'), ('estimate', 'estimate d_hat')):
+        s = m.get(key)
+        if s and s['samples']:
+            out.append(f"{what} [N m]: RMS {', '.join(_g(v) for v in s['rms_Nm'])}, max "
+                       f"{', '.join(_g(v) for v in s['max_Nm'])} ({s['samples']} samples)")
+    if m.get('estimation_norm_max') is None and m.get('estimation_rms') is None:
+        out.append('estimation error e_d = d - d_hat: unknown (no recorded disturbance: '
+                   'a real slave)')
+    segs = m.get('segments') or []
+    if len(segs) > 1:
+        for i, e in enumerate(segs, 1):
+            gains = ', '.join(f'{k} = {matrix_text(e[k])}' for k in ('L', 'p1', 'p2'))
+            out.append(f"segment {i}: t = {e['t_start_s']:.6g}-{e['t_end_s']:.6g} s "
+                       f"({e['since']}), {gains}: {e['samples']} samples after t_from, "
+                       f"max |e_d| {_g(e['estimation_norm_max'])} (19: "
+                       f"{_g(e['bound_estimation'])}), max |e| "
+                       f"{_g(e['tracking_norm_max_rad'])} (36: {_g(e['bound_tracking_rad'])})")
+    return out
+
+
 # -- metrics ----------------------------------------------------------------------------------
 def cmd_metrics(args: argparse.Namespace) -> int:
     from ..cli import format_metrics_table
-    from .metrics import bag_metrics
+    from .metrics import bag_metrics, slave_timing_warnings
 
     m = bag_metrics(args.bag, t_from_s=args.t_from, allow_incomplete=args.allow_incomplete)
     for note in m.get('notes', []):
         _eprint(f'metrics: note: {note}')
+    for warning in slave_timing_warnings(m):
+        _eprint(f'metrics: warning: {warning}')
     if args.json:
         print(json.dumps(m, sort_keys=True))
     else:
         print(format_metrics_table([m]))
+        for line in bag_lines(m):
+            print(line)
         print(within_bounds_line(m))
     return 0
 

@@ -1,20 +1,33 @@
-"""Run metrics from a bag alone (``teleop-ndob metrics BAG``).
+"""Run metrics from a bag alone (``teleop-ndob metrics BAG``); ``docs/analysis.md`` says
+how, with the reasons.
 
 :func:`bag_metrics` reads ``master/joint_states``, ``slave/joint_states``,
-``slave/disturbance`` and ``ndob/disturbance_estimate`` as columns (no per-message
-deserialization), aligns them by header stamp, and returns
-:func:`teleop_ndob_ros.scenario.metrics_object`: the same keys and values as
-``simulate --json`` for the run's own parameters, bounds and ``within_bounds`` included.
+``ndob/disturbance_estimate`` and, where the slave is simulated, ``slave/disturbance`` as
+columns (no per-message deserialization), aligns them in time, and returns
+:func:`teleop_ndob_ros.scenario.metrics_object` (the keys and values of ``simulate --json``
+for the run's own parameters, bounds and ``within_bounds`` included) plus
+:data:`BAG_KEYS`: the alignment, the slave's measured rate and jitter, the commands, the
+estimate, and one entry per gain set in force (:mod:`.segments`).
 
-Alignment: the sample index of a message is ``k = (stamp - start_ns) / period_ns`` with
-``start_ns = start_time_s`` and the period of the recorded ``rate_hz``; samples present on
-all four topics are used, at scenario time ``t_k = k period`` (the times the offline simulator
-uses, bit for bit). Joints are matched by name: ``rig.common.joints`` for the slave side,
-``master_joints`` for the master, whatever order a message lists them in.
+Alignment: the master's samples are the timeline (the reference the slave must track). The
+slave's ``q``, the estimate and the disturbance are interpolated linearly in time at each
+master stamp (:func:`~teleop_ndob_ros.core.metrics.interpolate_linear`), only inside each
+stream's span and across intervals up to :data:`GAP_FACTOR` times its median interval; at a
+stamp they share, the value is copied. A lockstep bag has one stamp grid, so every value
+is copied and the metrics are those of the offline simulator bit for bit; a 500 Hz driver
+against a 1 kHz rig, with its own phase and jitter, is interpolated and all its samples are
+used. Scenario time is ``t = (stamp - start_ns) / 1e9`` with ``start_ns = start_time_s``
+(``k period`` for a run on the grid), or from the first master stamp when the stamps are on
+another clock (the ROS time of a real robot). Joints are matched by name:
+``rig.common.joints`` for the slave side, ``master_joints`` for the master, whatever order a
+message lists them in.
+
+Without ``slave/disturbance`` (absent or empty: a real slave) the estimation error is
+unknown: its values are None, not an error, and the rest is computed as usual.
 
 Parameters come from the bag's run record (``params_yaml``, written by
 :mod:`.record` and by the graph runner). The bounds (19) and (36) are computed for the recorded
-parameters (``scenario.bounds_for``, about 0.15 s), never taken from the bag.
+parameters (``scenario.bounds_for``, about 0.15 s per gain set), never taken from the bag.
 A bag without a run record (written by another tool) is analysed with the package defaults,
 its rate and duration inferred from the slave stamps and sample 0 at its first slave stamp
 (any clock, a robot's wall clock too); the result's ``notes`` say so.
@@ -33,13 +46,22 @@ from .. import topics as tp
 from ..bag.errors import BagReadError
 from ..bag.reader import BagReader, JointStateSeries
 from ..config import ConfigError, load_config_text, load_rig, resolve
-from ..core.plant import period_ns_for, sample_time_s
+from ..core.metrics import interpolate_linear, signal_summary, stamp_timing
+from ..core.plant import period_ns_for
 from ..params import RigParams
-from ..scenario import metrics_object
+from ..scenario import bounds_for, metrics_object
 from .record import PARAMS_YAML_KEY, start_ns
+from .segments import Gains, Segment, gain_changes, in_window, split_segments
 
-#: The topics the metrics need.
+#: The topics the metrics read (``slave/disturbance`` only where the slave is simulated).
 METRIC_TOPICS = (tp.MASTER_STATE, tp.SLAVE_STATE, tp.DISTURBANCE, tp.DISTURBANCE_ESTIMATE)
+#: A slave (estimate, disturbance) interval longer than this many of its median intervals
+#: is a gap: master samples inside it are not aligned.
+GAP_FACTOR = 3.0
+#: ``run`` warns when the slave's measured rate differs from ``rate_hz`` by more than this
+#: share, or its p99 jitter exceeds this share of the rig's period.
+RATE_TOLERANCE = 0.02
+JITTER_TOLERANCE = 0.1
 
 
 class AnalysisError(ValueError):
@@ -70,9 +92,19 @@ class RunInfo:
 class AlignedRun:
     """The metric signals on a common sample grid, rows = samples, columns = joints.
 
-    :param k: (N,) sample indices; :param t: (N,) scenario times ``k period``, s.
+    The rows are the master's samples (its header stamps) that the other topics span.
+
+    :param k: (N,) nearest sample indices; :param t: (N,) scenario times, s (``k period``
+        exactly for a run on the sample grid).
     :param q_m, q: master and slave angles, rad; :param d, d_hat: disturbance and estimate,
-        N m (NaN where the bag lacks them).
+        N m (``d`` None when the bag has none: a real slave).
+    :param log_ns: (N,) the recorder's receive times of the master samples, ns.
+    :param segments: the gain sets in force (:mod:`.segments`), at least one.
+    :param alignment: how the slave was aligned (``aligned``, ``slave_used_share``, ...).
+    :param slave_timing: the slave's rate and jitter from its stamps
+        (:func:`~teleop_ndob_ros.core.metrics.stamp_timing`).
+    :param tau_t, tau: the commands (N m) and their scenario times, s (``tau`` None when the
+        bag has none).
     """
 
     info: RunInfo
@@ -83,6 +115,12 @@ class AlignedRun:
     d: np.ndarray | None  # None when the bag has no slave/disturbance (a real slave)
     d_hat: np.ndarray
     notes: list[str] = field(default_factory=list)
+    log_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    segments: list[Segment] = field(default_factory=list)
+    alignment: dict[str, Any] = field(default_factory=dict)
+    slave_timing: dict[str, Any] = field(default_factory=dict)
+    tau_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tau: np.ndarray | None = None
 
 
 def rig_from_params_yaml(text: str, *, source: str) -> RigParams:
@@ -130,15 +168,42 @@ def _columns(series: JointStateSeries, field_name: str, want: tuple[str, ...], *
                         f"expected {list(want)} (the run's joints parameters)")
 
 
-def _sample_index(stamp: np.ndarray, start: int, period: int, *, topic: str,
-                  notes: list[str]) -> np.ndarray:
-    off = stamp - start
-    k = np.floor_divide(off + period // 2, period)
-    resid = off - k * period
-    if np.any(resid != 0):
-        notes.append(f'{topic}: stamps off the sample grid by up to '
-                     f'{np.max(np.abs(resid)) / 1e6:.3f} ms; aligned to the nearest sample')
-    return k
+def _increasing(series: JointStateSeries, *, topic: str, notes: list[str]
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of ``series`` rows in stamp order, one per stamp (the first received of
+    repeated stamps), and their stamps."""
+    stamp = series.stamp_ns
+    order = np.argsort(stamp, kind='stable')
+    if np.any(np.diff(stamp) < 0):
+        notes.append(f'{topic}: stamps out of order; sorted by stamp')
+    uniq, first = np.unique(stamp[order], return_index=True)
+    if len(uniq) != len(stamp):
+        notes.append(f'{topic}: {len(stamp) - len(uniq)} repeated stamps; the first of each '
+                     'kept')
+    return order[first], uniq
+
+
+def gap_limit_ns(stamps: np.ndarray) -> int:
+    """The longest interval of a stream interpolated across: :data:`GAP_FACTOR` of its
+    median interval (so up to two consecutive lost samples are bridged)."""
+    if len(stamps) < 2:
+        return 0
+    return int(GAP_FACTOR * float(np.median(np.diff(stamps))))
+
+
+def _time_origin(rig: RigParams, first_ns: int, *, foreign: bool, slave_first_ns: int,
+                 notes: list[str]) -> int:
+    """Stamp of scenario time 0: the run's ``start_time_s`` when the stamps are on that
+    sim-time base, else the first master stamp (ROS time of a real robot's run)."""
+    if foreign:
+        return slave_first_ns
+    start = start_ns(rig)
+    c = rig.common
+    if start - period_ns_for(c.rate_hz) <= first_ns <= start + int(c.duration_s * 1e9):
+        return start
+    notes.append(f'stamps are not on the sim-time base of the run (start_time_s = '
+                 f'{c.start_time_s} s): t = 0 at the first master stamp')
+    return first_ns
 
 
 def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
@@ -152,82 +217,127 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
     series: dict[str, JointStateSeries] = {}
     for topic in METRIC_TOPICS:
         try:
-            series[topic.name] = reader.joint_states(topic.name)
+            s = reader.joint_states(topic.name)
         except BagReadError as exc:
-            if 'no topic' in str(exc) and topic is tp.DISTURBANCE:
-                # A real slave: the disturbance is unknown, so is the estimation error.
-                notes.append(f'no topic {topic.name} (a real slave?): estimation metrics '
-                             'are unknown')
+            if 'no topic' not in str(exc):
+                raise
+            if topic is tp.DISTURBANCE:
+                notes.append(f'no topic {topic.name} (a real slave): the estimation error '
+                             'is unknown')
                 continue
-            if 'no topic' in str(exc):
-                need = ', '.join(t.name for t in METRIC_TOPICS)
-                raise AnalysisError(f'{path}: no topic {topic.name}; metrics need {need}'
-                                    ) from None
-            raise
-        if len(series[topic.name].stamp_ns) == 0:
+            need = ', '.join(t.name for t in METRIC_TOPICS if t is not tp.DISTURBANCE)
+            raise AnalysisError(f'{path}: no topic {topic.name}; metrics need {need}'
+                                ) from None
+        if len(s.stamp_ns) == 0:
+            if topic is tp.DISTURBANCE:
+                # A real slave, or --slave external: the recorder subscribed, nobody published.
+                notes.append(f'topic {topic.name} has no messages (a real slave): the '
+                             'estimation error is unknown')
+                continue
             raise AnalysisError(f'{path}: topic {topic.name} has no messages')
+        series[topic.name] = s
     rig = info.rig
-    start = start_ns(rig)
+    master, slave = series[tp.MASTER_STATE.name], series[tp.SLAVE_STATE.name]
     if info.foreign:
-        rig, start, more = _infer_timing(rig, series[tp.SLAVE_STATE.name])
+        rig, _, more = _infer_timing(rig, slave)
         info.rig = rig
         notes.extend(more)
     c = rig.common
     period = period_ns_for(c.rate_hz)
     slave_j, master_j = tuple(c.joints), tuple(c.master_joints)
     have_d = tp.DISTURBANCE.name in series
-    cols = {
-        'q_m': _columns(series[tp.MASTER_STATE.name], 'position', master_j,
-                        topic=tp.MASTER_STATE.name, path=path, by_order_ok=info.foreign,
-                        notes=notes),
-        'q': _columns(series[tp.SLAVE_STATE.name], 'position', slave_j,
-                      topic=tp.SLAVE_STATE.name, path=path, by_order_ok=info.foreign,
-                      notes=notes),
-        'd_hat': _columns(series[tp.DISTURBANCE_ESTIMATE.name], 'effort', slave_j,
-                          topic=tp.DISTURBANCE_ESTIMATE.name, path=path,
-                          by_order_ok=info.foreign, notes=notes),
-    }
-    if have_d:
-        cols['d'] = _columns(series[tp.DISTURBANCE.name], 'effort', slave_j,
-                             topic=tp.DISTURBANCE.name, path=path, by_order_ok=info.foreign,
-                             notes=notes)
+    field_of = {'q_m': 'position', 'q': 'position', 'd_hat': 'effort', 'd': 'effort'}
     topic_of = {'q_m': tp.MASTER_STATE.name, 'q': tp.SLAVE_STATE.name,
                 'd_hat': tp.DISTURBANCE_ESTIMATE.name}
     if have_d:
         topic_of['d'] = tp.DISTURBANCE.name
-    idx: dict[str, np.ndarray] = {}
+    cols: dict[str, np.ndarray] = {}
+    stamps: dict[str, np.ndarray] = {}
+    rows: dict[str, np.ndarray] = {}
     for key, name in topic_of.items():
-        k = _sample_index(series[name].stamp_ns, start, period, topic=name, notes=notes)
+        cols[key] = _columns(series[name], field_of[key], master_j if key == 'q_m' else slave_j,
+                             topic=name, path=path, by_order_ok=info.foreign, notes=notes)
         if cols[key].shape[1] == 0:
-            raise AnalysisError(f'{path}: topic {name} has no '
-                                f'{"position" if key in ("q", "q_m") else "effort"} values')
-        idx[key] = k
-    common = idx['q']
-    for key in idx:
-        common = np.intersect1d(common, idx[key])
-    common = common[common >= 0]
-    if len(common) == 0:
-        raise AnalysisError(f'{path}: the four metric topics share no sample stamp '
-                            f'(start {start} ns, period {period} ns)')
-    out: dict[str, np.ndarray] = {}
-    for key, k in idx.items():
-        uniq, first = np.unique(k, return_index=True)
-        if len(uniq) != len(k):
-            notes.append(f'{topic_of[key]}: {len(k) - len(uniq)} repeated sample stamps; '
-                         'the first of each kept')
-        pos = first[np.searchsorted(uniq, common)]
-        out[key] = cols[key][pos]
-        dropped = len(uniq) - len(common)
-        if dropped > 0 and key == 'q':
-            notes.append(f'{dropped} slave samples have no matching sample on another topic')
+            raise AnalysisError(f'{path}: topic {name} has no {field_of[key]} values')
+        rows[key], stamps[key] = _increasing(series[name], topic=name, notes=notes)
+    # The reference timeline: the master's samples (the trajectory the slave must track).
+    ref = stamps['q_m']
+    ref_log = master.t_ns[rows['q_m']]
+    slave_stamps = stamps['q']
+    t0 = _time_origin(rig, int(ref[0]), foreign=info.foreign,
+                      slave_first_ns=int(slave_stamps[0]), notes=notes)
+    ok = np.ones(len(ref), dtype=bool)
+    out: dict[str, np.ndarray] = {'q_m': cols['q_m'][rows['q_m']]}
+    alignment: dict[str, Any] = {}
+    for key in ('q', 'd_hat', 'd'):
+        if key not in topic_of:
+            continue
+        gap = gap_limit_ns(stamps[key])
+        r = interpolate_linear(ref, stamps[key], cols[key][rows[key]], gap_ns=gap)
+        out[key] = r.values
+        ok &= r.ok
+        if key == 'q':
+            alignment = {'method': 'linear interpolation in time onto master/joint_states',
+                         'gap_limit_s': gap / 1e9,
+                         'master_samples': int(len(ref)),
+                         'slave_samples': int(len(slave_stamps)),
+                         'interpolated': int(np.sum(r.ok & ~r.exact)),
+                         'slave_used': int(r.used.sum())}
+    if not np.any(ok):
+        raise AnalysisError(f'{path}: no master sample lies within the span of the slave, '
+                            'estimate and disturbance samples (nothing to align)')
+    for key in out:
+        out[key] = out[key][ok]
+    ref, ref_log = ref[ok], ref_log[ok]
+    alignment['aligned'] = int(ok.sum())
+    alignment['slave_used_share'] = alignment['slave_used'] / max(1, alignment['slave_samples'])
+    if alignment['interpolated']:
+        notes.append(f'{tp.SLAVE_STATE.name}: {alignment["interpolated"]} of '
+                     f'{alignment["master_samples"]} master samples fall between slave stamps; '
+                     f'the slave is interpolated linearly in time '
+                     f'({alignment["slave_used_share"]:.1%} of its samples used)')
+    dropped = alignment['master_samples'] - alignment['aligned']
+    if dropped:
+        notes.append(f'{dropped} master samples not aligned: before the first or after the '
+                     'last sample of the slave, estimate or disturbance, or in a gap longer '
+                     'than its gap limit')
     expected = int(round(c.duration_s * 1e9 / period)) + 1
-    if len(common) < expected and not info.foreign:
-        notes.append(f'{len(common)} aligned samples of the {expected} the run should have '
-                     f'(last at t = {sample_time_s(int(common[-1]), period)} s)')
-    # (k period_ns) / 1e9 as sample_time_s computes it: exact int64 product, one division.
-    t = (common.astype(np.int64) * period) / 1e9
-    return AlignedRun(info=info, k=common, t=t, q_m=out['q_m'], q=out['q'], d=out.get('d'),
-                      d_hat=out['d_hat'], notes=notes)
+    # (stamp - t0) / 1e9 from the exact int64 difference: for a lockstep run that is
+    # (k period_ns) / 1e9, the offline simulator's sample times bit for bit.
+    t = (ref - t0) / 1e9
+    if len(ref) < expected and not info.foreign:
+        notes.append(f'{len(ref)} aligned samples of the {expected} the run should have '
+                     f'(last at t = {t[-1]} s)')
+    k = np.floor_divide(ref - t0 + period // 2, period)
+    initial = Gains.of(rig)
+    segments = split_segments(initial, gain_changes(reader), ref_log, t,
+                              since='package defaults' if info.foreign else 'run record')
+    tau_t, tau = _commands(reader, ref_log, t)
+    return AlignedRun(info=info, k=k, t=t, q_m=out['q_m'], q=out['q'], d=out.get('d'),
+                      d_hat=out['d_hat'], notes=notes, log_ns=ref_log, segments=segments,
+                      alignment=alignment, slave_timing=_slave_timing(slave, slave_stamps),
+                      tau_t=tau_t, tau=tau)
+
+
+def _slave_timing(slave: JointStateSeries, stamps: np.ndarray) -> dict[str, Any]:
+    out = stamp_timing(stamps)
+    out['repeated_stamps'] = int(len(slave.stamp_ns) - len(stamps))
+    return out
+
+
+def _commands(reader: BagReader, ref_log: np.ndarray, t: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The commands ``τ`` (N m) and their scenario times: a command has no stamp, so its
+    time is that of the newest master sample the recorder had received before it."""
+    try:
+        cmd = reader.float64_arrays(tp.SLAVE_COMMAND.name)
+    except BagReadError:
+        return np.zeros(0), None
+    if cmd.data.shape[0] == 0:
+        return np.zeros(0), None
+    idx = np.searchsorted(np.maximum.accumulate(ref_log), cmd.t_ns, side='right') - 1
+    keep = idx >= 0
+    return t[idx[keep]], cmd.data[keep]
 
 
 def _infer_timing(rig: RigParams, slave: JointStateSeries
@@ -253,12 +363,25 @@ def _infer_timing(rig: RigParams, slave: JointStateSeries
     return rig, int(stamps[0]), notes
 
 
+#: The keys ``metrics BAG`` adds to those of ``simulate --json``.
+BAG_KEYS = ('alignment', 'slave_timing', 'commands', 'estimate', 'segments')
+#: The per-segment metrics (a subset of the metrics object).
+SEGMENT_KEYS = ('samples', 'tracking_rms_rad', 'tracking_max_rad', 'tracking_norm_max_rad',
+                'estimation_rms', 'estimation_max', 'estimation_norm_max',
+                'bound_tracking_rad', 'bound_estimation', 'within_bounds')
+
+
 def bag_metrics(bag: BagReader | str | os.PathLike[str], *, t_from_s: float | None = None,
                 allow_incomplete: bool = False) -> dict[str, Any]:
-    """The metrics object of a recorded run (the keys of ``simulate --json``).
+    """The metrics object of a recorded run: the keys of ``simulate --json`` and
+    :data:`BAG_KEYS`.
 
     Recorded ``mode`` and ``delay_steps`` are added as in ``simulate``; a ``notes`` list
-    is added only when something was assumed (foreign bag, missing samples).
+    is added only when something was assumed (foreign bag, missing samples, interpolation).
+    ``segments`` lists the gain sets in force (one unless the gains were changed live),
+    each with its own metrics and bounds; the top-level bounds are those of the gains in
+    force over the window ``t >= t_from_s`` (with several: the loosest, and
+    ``within_bounds`` holds when every segment stays inside its own).
 
     :param bag: a bag directory / ``.mcap`` file, or an open :class:`BagReader`.
     :param t_from_s: metrics skip samples before this scenario time (s); default: the
@@ -275,7 +398,6 @@ def bag_metrics(bag: BagReader | str | os.PathLike[str], *, t_from_s: float | No
                 f'{reader.path}: incomplete bag ({reader.problems[0]}); repair it with '
                 f'`teleop-ndob reindex {reader.path}` or pass --allow-incomplete')
         run = aligned_run(reader)
-        rig = run.info.rig
         if t_from_s is not None and t_from_s > run.t[-1]:
             raise AnalysisError(f'--t-from {t_from_s}: after the last sample '
                                 f'({run.t[-1]} s)')
@@ -291,14 +413,101 @@ def bag_metrics(bag: BagReader | str | os.PathLike[str], *, t_from_s: float | No
         notes = list(run.notes)
         if reader.incomplete:
             notes.extend(f'incomplete bag: {p}' for p in reader.problems)
-        if notes:
-            extra['notes'] = notes
         try:
-            return metrics_object(rig, scenario=run.info.scenario, t=run.t, q_m=run.q_m,
-                                  q=run.q, d=run.d, d_hat=run.d_hat, t_from_s=t_from_s,
-                                  extra=extra)
+            m = _run_metrics(run, t_from_s, extra, notes)
         except ValueError as exc:
             raise AnalysisError(f'{reader.path}: {exc}') from None
+        if notes:
+            m['notes'] = notes
+        return m
     finally:
         if reader is not bag:
             reader.close()
+
+
+def _run_metrics(run: AlignedRun, t_from_s: float | None, extra: dict[str, Any],
+                 notes: list[str]) -> dict[str, Any]:
+    rig = run.info.rig
+    t_from = rig.common.t_from_s if t_from_s is None else t_from_s
+    cache: dict[Gains, Any] = {}
+
+    def metrics_of(seg: Segment, sl: slice, more: dict[str, Any] | None) -> dict[str, Any]:
+        seg_rig = seg.gains.applied_to(rig)
+        if seg.gains not in cache:
+            cache[seg.gains] = bounds_for(seg_rig)
+        d = None if run.d is None else run.d[sl]
+        return metrics_object(seg_rig, scenario=run.info.scenario, t=run.t[sl],
+                              q_m=run.q_m[sl], q=run.q[sl], d=d, d_hat=run.d_hat[sl],
+                              t_from_s=t_from_s, bounds=cache[seg.gains], extra=more)
+
+    window = in_window(run.segments, run.t, t_from) or run.segments[-1:]
+    m = metrics_of(window[0], slice(None), extra)
+    segments = []
+    for seg in run.segments:
+        entry: dict[str, Any] = {'t_start_s': float(run.t[seg.start]),
+                                 't_end_s': float(run.t[seg.stop - 1]), 'since': seg.since,
+                                 **seg.gains.as_dict()}
+        if seg in window:
+            sm = metrics_of(seg, slice(seg.start, seg.stop), None)
+            entry.update({k: sm[k] for k in SEGMENT_KEYS})
+        else:
+            entry.update(dict.fromkeys(SEGMENT_KEYS))
+            entry['samples'] = 0
+        segments.append(entry)
+    if len(window) > 1:
+        inside = [e for e in segments if e['samples']]
+        for key in ('bound_estimation', 'bound_tracking_rad'):
+            vals = [e[key] for e in inside]
+            m[key] = None if any(v is None for v in vals) else max(vals)
+        m['within_bounds'] = {k: _all([e['within_bounds'][k] for e in inside])
+                              for k in ('estimation', 'tracking')}
+        notes.append(f'the gains changed {len(window) - 1} time(s) after t_from: the bounds '
+                     'are the loosest of the segments, and within_bounds holds when every '
+                     'segment stays inside its own (see segments)')
+    if run.d is None:
+        notes.append('estimation error unknown: no recorded disturbance (a real slave)')
+    m['segments'] = segments
+    m['alignment'] = dict(run.alignment)
+    m['slave_timing'] = dict(run.slave_timing)
+    m['commands'] = _summary(run.tau_t, run.tau, t_from)
+    m['estimate'] = _summary(run.t, run.d_hat, t_from)
+    return m
+
+
+def _all(values: list[bool | None]) -> bool | None:
+    if any(v is False for v in values):
+        return False
+    return None if any(v is None for v in values) else True
+
+
+def _summary(t: np.ndarray, x: np.ndarray | None, t_from: float) -> dict[str, Any]:
+    if x is None:
+        return {'samples': 0, 'rms_Nm': None, 'max_Nm': None}
+    s = signal_summary(t, x, t_from_s=t_from)
+    return {'samples': s['samples'], 'rms_Nm': s['rms'], 'max_Nm': s['max']}
+
+
+def slave_timing_warnings(m: dict[str, Any]) -> list[str]:
+    """What ``run`` warns about after its metrics: the slave's measured rate differs from
+    the rig's ``rate_hz`` by more than :data:`RATE_TOLERANCE`, or its p99 stamp jitter
+    exceeds :data:`JITTER_TOLERANCE` of the rig's period.
+
+    :param m: a metrics object of :func:`bag_metrics` (others give no warning).
+    """
+    st = m.get('slave_timing') or {}
+    want = m.get('rate_hz')
+    out: list[str] = []
+    if not want:
+        return out
+    rate, jitter = st.get('rate_hz'), st.get('jitter_p99_us')
+    share = (m.get('alignment') or {}).get('slave_used_share')
+    if rate is not None and abs(rate - want) > RATE_TOLERANCE * want:
+        used = '' if share is None else f' ({share:.1%} of its samples used)'
+        out.append(f'{tp.SLAVE_STATE.name} runs at {rate:.6g} Hz (median interval of its '
+                   f"stamps), not the rig's rate_hz = {want:g} Hz; the metrics interpolate it "
+                   f"onto the master's samples{used}")
+    period_us = 1e6 / want
+    if jitter is not None and jitter > JITTER_TOLERANCE * period_us:
+        out.append(f'{tp.SLAVE_STATE.name}: stamp jitter p99 {jitter:.0f} us, more than '
+                   f"{JITTER_TOLERANCE:.0%} of the rig's period ({period_us:.0f} us)")
+    return out

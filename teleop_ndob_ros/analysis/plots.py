@@ -26,8 +26,11 @@ import numpy as np
 
 from ..bag.reader import BagReader
 from .metrics import AlignedRun, AnalysisError, aligned_run
+from .segments import Gains, Segment, describe, in_window
 
 FORMATS = ('png', 'svg', 'pdf')
+#: Title tag of Figures 4 and 6 for a bag without ``slave/disturbance`` (a real slave).
+NO_D_TAG = ' (no recorded $d$, a real slave: $\\hat d$ alone)'
 FIGSIZE_IN = (8.0, 5.0)
 MAX_POINTS = 3000  # per line, after min/max decimation
 
@@ -88,31 +91,32 @@ def decimate(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS
     return np.append(tt, t[m * size:]), np.append(yy, y[m * size:])
 
 
-def _matrix_text(flat: Sequence[float]) -> str:
-    a = np.asarray(flat, dtype=float)
-    n = int(round(len(a) ** 0.5))
-    m = a.reshape(n, n)
-
-    def f(x: float) -> str:
-        return f'{x:g}'
-    if np.all(m == np.diag(np.diag(m))):
-        d = np.diag(m)
-        return f'{f(d[0])} I' if np.all(d == d[0]) else f'diag({", ".join(f(x) for x in d)})'
-    return '[' + '; '.join(' '.join(f(x) for x in row) for row in m) + ']'
+def gains_text(run: AlignedRun, t_from: float = 0.0) -> str:
+    """``L = ..., p1 = ..., p2 = ...`` in force over ``t >= t_from`` (a gain changed live
+    shows as ``A → B (t = ...)``, from the bag's ``/parameter_events``)."""
+    segs = in_window(run.segments, run.t, t_from) or run.segments[-1:]
+    if not segs:  # an AlignedRun built by hand
+        rig = run.info.rig
+        segs = [Segment(Gains.of(rig), 0, len(run.t), 'run record')]
+    return describe(segs, run.t)
 
 
-def gains_text(run: AlignedRun) -> str:
-    """``L = [...], p1 = ..., p2 = ...`` of a run."""
-    rig = run.info.rig
-    return (f'L = {_matrix_text(rig.ndob.L)}, p1 = {_matrix_text(rig.ttc.p1)}, '
-            f'p2 = {_matrix_text(rig.ttc.p2)}')
-
-
-def _title(fig_no: int, what: str, runs: Runs) -> str:
+def _title(fig_no: int, what: str, runs: Runs, t_from: float, tag: str = '') -> str:
     r = runs.any
     scen = r.info.scenario
     foreign = ' (foreign bag: default gains assumed)' if r.info.foreign else ''
-    return f'Fig. {fig_no}  {what}: {scen}, {gains_text(r)}{foreign}'
+    return f'Fig. {fig_no}  {what}{tag}: {scen}, {gains_text(r, t_from)}{foreign}'
+
+
+def _mark_changes(axes: Any, runs: Runs, t_from: float) -> None:
+    """A thin vertical line where the gains change (a segment starts)."""
+    for r in (runs.with_ndob, runs.without_ndob):
+        if r is None:
+            continue
+        for seg in r.segments[1:]:
+            if r.t[seg.start] >= t_from:
+                for ax in axes:
+                    ax.axvline(r.t[seg.start], color='0.5', linestyle='-.', linewidth=0.6)
 
 
 def _new_figure(dpi: float) -> tuple[Any, Any]:
@@ -149,7 +153,9 @@ def figure_4(runs: Runs, *, dpi: float, t_from: float) -> Any:
             _line(ax, r.t, r.d[:, j], t_from, color='k', linestyle=':', label=f'$d_{j + 1}$')
         _line(ax, r.t, r.d_hat[:, j], t_from, color='C0', linestyle='-',
               label=f'$\\hat d_{j + 1}$ (NDOB){tag}')
-    _finish(fig, axes, _title(4, 'Disturbance estimation', runs),
+    no_d = NO_D_TAG if r.d is None else ''
+    _mark_changes(axes, runs, t_from)
+    _finish(fig, axes, _title(4, 'Disturbance estimation', runs, t_from, no_d),
             [f'$d_{j + 1}$, $\\hat d_{j + 1}$ [N m]' for j in range(2)])
     return fig
 
@@ -169,31 +175,34 @@ def figure_5(runs: Runs, *, dpi: float, t_from: float) -> Any:
             r = runs.without_ndob
             _line(ax, r.t, np.unwrap(r.q[:, j]), t_from, color='C3', linestyle='--',
                   label=f'slave $q_{j + 1}$ without NDOB')
-    _finish(fig, axes, _title(5, 'Trajectory tracking', runs),
+    _mark_changes(axes, runs, t_from)
+    _finish(fig, axes, _title(5, 'Trajectory tracking', runs, t_from),
             [f'$q_{j + 1}$ [rad] (unwrapped)' for j in range(2)])
     return fig
 
 
 def figure_6(runs: Runs, *, dpi: float, t_from: float) -> Any:
-    """Estimation errors ``e_d = d - d̂``."""
+    """Estimation errors ``e_d = d - d̂``; without a recorded ``d`` (a real slave) ``e_d`` is
+    unknown and ``d̂`` is drawn alone, as the title says."""
     fig, axes = _new_figure(dpi)
+    r = runs.with_ndob or runs.any
+    tag = '' if runs.with_ndob is not None else ' (NDOB not in the loop)'
+    style = dict(color='C0', linestyle='-') if runs.with_ndob is not None else dict(
+        color='C3', linestyle='--')
     for j, ax in enumerate(axes):
-        if (runs.with_ndob or runs.any).d is None:
-            ax.text(0.5, 0.5, 'no recorded disturbance (a real slave): e_d is unknown',
-                    transform=ax.transAxes, ha='center')
-            continue
-        if runs.with_ndob is not None:
-            r = runs.with_ndob
-            assert r.d is not None
-            _line(ax, r.t, r.d[:, j] - r.d_hat[:, j], t_from, color='C0', linestyle='-',
-                  label=f'$e_{{d_{j + 1}}}$ with NDOB')
+        if r.d is None:
+            _line(ax, r.t, r.d_hat[:, j], t_from, **style, label=f'$\\hat d_{j + 1}${tag}')
         else:
-            r = runs.any
-            assert r.d is not None
-            _line(ax, r.t, r.d[:, j] - r.d_hat[:, j], t_from, color='C3', linestyle='--',
-                  label=f'$e_{{d_{j + 1}}}$ (NDOB not in the loop)')
-    _finish(fig, axes, _title(6, 'Estimation errors', runs),
-            [f'$e_{{d_{j + 1}}} = d_{j + 1} - \\hat d_{j + 1}$ [N m]' for j in range(2)])
+            _line(ax, r.t, r.d[:, j] - r.d_hat[:, j], t_from, **style,
+                  label=f'$e_{{d_{j + 1}}}${tag or " with NDOB"}')
+    _mark_changes(axes, runs, t_from)
+    if r.d is None:
+        _finish(fig, axes, _title(6, 'Estimation errors unknown', runs, t_from,
+                                  NO_D_TAG),
+                [f'$\\hat d_{j + 1}$ [N m]' for j in range(2)])
+    else:
+        _finish(fig, axes, _title(6, 'Estimation errors', runs, t_from),
+                [f'$e_{{d_{j + 1}}} = d_{j + 1} - \\hat d_{j + 1}$ [N m]' for j in range(2)])
     return fig
 
 
@@ -209,7 +218,8 @@ def figure_7(runs: Runs, *, dpi: float, t_from: float) -> Any:
             r = runs.with_ndob
             _line(ax, r.t, r.q[:, j] - r.q_m[:, j], t_from, color='C0', linestyle='-',
                   label=f'$e_{j + 1}$ with NDOB')
-    _finish(fig, axes, _title(7, 'Tracking errors', runs),
+    _mark_changes(axes, runs, t_from)
+    _finish(fig, axes, _title(7, 'Tracking errors', runs, t_from),
             [f'$e_{j + 1} = q_{j + 1} - q_{{m,{j + 1}}}$ [rad]' for j in range(2)])
     return fig
 

@@ -1,8 +1,13 @@
-"""Run metrics: one definition shared by ``simulate``, ``run`` and ``metrics BAG``."""
+"""Run metrics: one definition shared by ``simulate``, ``run`` and ``metrics BAG``; the
+resampling of a recorded stream onto another's timeline, and the rate and jitter of a
+stream from its stamps."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+import numpy.typing as npt
 
 from .validation import FloatArray
 
@@ -34,3 +39,108 @@ def error_metrics(t_s: FloatArray, q_m: FloatArray, q: FloatArray, d: FloatArray
         'estimation_norm_max': (None if ed is None
                                 else float(np.max(np.linalg.norm(ed, axis=1)))),
     }
+
+
+def signal_summary(t_s: FloatArray, x: FloatArray, *, t_from_s: float
+                   ) -> dict[str, object]:
+    """RMS and max of ``|x|`` per column over ``t >= t_from_s`` (a command ``τ`` or an
+    estimate ``d̂``, N m); ``samples`` 0 and None values when no row is in the window."""
+    sel = np.asarray(t_s) >= t_from_s - 1e-12
+    a = np.asarray(x)[sel]
+    if a.shape[0] == 0:
+        return {'samples': 0, 'rms': None, 'max': None}
+    return {'samples': int(a.shape[0]), 'rms': np.sqrt(np.mean(a**2, axis=0)).tolist(),
+            'max': np.max(np.abs(a), axis=0).tolist()}
+
+
+@dataclass(frozen=True)
+class Interpolated:
+    """A signal resampled onto reference times by :func:`interpolate_linear`.
+
+    :param values: (N, n) the signal at the reference times (NaN where not ``ok``).
+    :param ok: (N,) a reference time lies within the source's span, bracketed by two source
+        samples at most ``gap_ns`` apart (or equal to a source stamp).
+    :param exact: (N,) the reference time equals a source stamp (the value is copied).
+    :param used: (M,) the source sample takes part in at least one ``ok`` value with a
+        weight above zero.
+    """
+
+    values: FloatArray
+    ok: npt.NDArray[np.bool_]
+    exact: npt.NDArray[np.bool_]
+    used: npt.NDArray[np.bool_]
+
+
+def interpolate_linear(t_ref_ns: npt.ArrayLike, t_src_ns: npt.ArrayLike,
+                       y_src: npt.ArrayLike, *, gap_ns: int) -> Interpolated:
+    """Linear interpolation in time of ``y_src(t_src)`` at ``t_ref``, without extrapolation.
+
+    For a reference time ``t`` with source stamps ``t_a <= t <= t_b`` (neighbours):
+    ``y(t) = y_a + (t - t_a) / (t_b - t_a) (y_b - y_a)``, computed only when
+    ``t_b - t_a <= gap_ns``; where ``t`` equals a source stamp the source value is copied
+    unchanged (so equal timelines give the source bit for bit). Times are integer ns; the
+    differences are formed in int64 before the division, so wall-clock stamps (about 1.8e18
+    ns) lose no precision.
+
+    :param t_ref_ns: (N,) reference stamps, ns.
+    :param t_src_ns: (M,) source stamps, ns, strictly increasing.
+    :param y_src: (M, n) source values, one row per stamp.
+    :param gap_ns: the longest source interval interpolated across, ns.
+    :raises ValueError: if ``t_src_ns`` is not strictly increasing or the shapes differ.
+    """
+    tr = np.asarray(t_ref_ns, dtype=np.int64).reshape(-1)
+    ts = np.asarray(t_src_ns, dtype=np.int64).reshape(-1)
+    y = np.asarray(y_src, dtype=float)
+    if y.ndim != 2 or y.shape[0] != ts.shape[0]:
+        raise ValueError(f'y_src: expected shape ({ts.shape[0]}, n), got {y.shape}')
+    if ts.size > 1 and not bool(np.all(np.diff(ts) > 0)):
+        raise ValueError('t_src_ns: expected strictly increasing stamps')
+    n_ref, n_src = tr.shape[0], ts.shape[0]
+    values = np.full((n_ref, y.shape[1]), np.nan)
+    ok = np.zeros(n_ref, dtype=bool)
+    used = np.zeros(n_src, dtype=bool)
+    if n_src == 0:
+        return Interpolated(values, ok, ok.copy(), used)
+    hi = np.searchsorted(ts, tr, side='left')  # first source stamp >= t
+    exact = (hi < n_src) & (ts[np.minimum(hi, n_src - 1)] == tr)
+    values[exact] = y[hi[exact]]
+    used[hi[exact]] = True
+    between = ~exact & (hi > 0) & (hi < n_src)
+    lo_i, hi_i = hi[between] - 1, hi[between]
+    span = ts[hi_i] - ts[lo_i]
+    close = span <= gap_ns
+    idx = np.flatnonzero(between)[close]
+    lo_i, hi_i, span = lo_i[close], hi_i[close], span[close]
+    w = ((tr[idx] - ts[lo_i]) / span)[:, None]
+    values[idx] = y[lo_i] + w * (y[hi_i] - y[lo_i])
+    used[lo_i] = True
+    used[hi_i] = True
+    ok[exact] = True
+    ok[idx] = True
+    return Interpolated(values, ok, exact, used)
+
+
+def stamp_timing(stamps_ns: npt.ArrayLike) -> dict[str, float | int | None]:
+    """Rate and jitter of a stream from its own stamps (ns, increasing, no repeats).
+
+    ``rate_hz = 1 / median(Δt)``; ``mean_rate_hz = (N - 1) / (t_N - t_1)`` (lower when
+    samples are missing); the jitter is the spread of the intervals ``Δt`` about their
+    median: ``jitter_rms_us`` their standard deviation, ``jitter_p99_us`` and
+    ``jitter_max_us`` the 99th percentile and the max of ``|Δt - median(Δt)|``, µs.
+    All None with fewer than two stamps.
+    """
+    t = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+    out: dict[str, float | int | None] = {'samples': int(t.size)}
+    if t.size < 2:
+        out.update(rate_hz=None, mean_rate_hz=None, jitter_rms_us=None, jitter_p99_us=None,
+                   jitter_max_us=None)
+        return out
+    dt = np.diff(t).astype(float)
+    med = float(np.median(dt))
+    dev = np.abs(dt - med)
+    out.update(rate_hz=1e9 / med if med > 0 else None,
+               mean_rate_hz=(t.size - 1) * 1e9 / float(t[-1] - t[0]) if t[-1] > t[0] else None,
+               jitter_rms_us=float(np.std(dt)) / 1e3,
+               jitter_p99_us=float(np.percentile(dev, 99)) / 1e3,
+               jitter_max_us=float(np.max(dev)) / 1e3)
+    return out

@@ -956,6 +956,11 @@ def print_result(result: RunResult, *, json_out: bool,
                f"{f(r['latency_p99_us'], '.0f')} us")
     if result.metrics_error:
         eprint(f'run: no metrics: {result.metrics_error}')
+    if result.metrics is not None:
+        from ..analysis.metrics import slave_timing_warnings
+
+        for warning in slave_timing_warnings(result.metrics):
+            eprint(f'run: warning: {warning}')
     if result.bag_path:
         eprint(f'run: recorded {result.bag_path}')
     if json_out:

@@ -45,7 +45,7 @@ from .. import __version__
 from ..bag import BagError, BagWriter, QosProfileSpec
 from ..bag.msgdefs import has_leading_stamp, normalize_type_name
 from ..bag.writer import CLOCK_KEY, RECORDER_RECORD_NAME
-from ..topics import BY_NAME, CLOCK_TYPE, GRAPH_TOPICS
+from ..topics import BY_NAME, CLOCK_TYPE, GRAPH_TOPICS, RECORDED_EXTRA
 
 _STAMP = struct.Struct('<iI')
 _INFINITE_NS = 2**63 - 1
@@ -127,14 +127,15 @@ class TopicCounters:
 
 
 def graph_topics(names: Sequence[str] | None = None) -> tuple[RecordedTopic, ...]:
-    """The rig's topics from :mod:`teleop_ndob_ros.topics`, all or the given names.
+    """The rig's topics from :mod:`teleop_ndob_ros.topics`, all (the graph's and
+    ``RECORDED_EXTRA``: ``/parameter_events``) or the given names.
 
     A name that is not one of the rig's may carry its type as ``name:pkg/msg/Type``;
     otherwise its type is taken from the graph.
     """
     if names is None:
         return tuple(RecordedTopic(t.name, t.type_name, t.reliable, t.pub_depth)
-                     for t in GRAPH_TOPICS)
+                     for t in (*GRAPH_TOPICS, *RECORDED_EXTRA))
     out = []
     for spec in names:
         name, _, type_name = spec.partition(':')

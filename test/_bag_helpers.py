@@ -1,0 +1,115 @@
+"""Synthesized bags for the analysis tests: each topic from its own stamps and values, with
+the run record of a given rig, so a test knows every sample the metrics see."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+
+from teleop_ndob_ros import topics
+from teleop_ndob_ros.analysis.record import MessageFactory, run_record
+from teleop_ndob_ros.bag import BagWriter
+
+TS = get_typestore(Stores.ROS2_JAZZY)
+
+
+@dataclass
+class Stream:
+    """One JointState topic: stamps (ns), a field's values (N, 2), log times (ns; default
+    the stamps)."""
+
+    stamps: np.ndarray
+    values: np.ndarray
+    log_ns: np.ndarray | None = None
+    field_name: str = 'position'
+
+    def log(self) -> np.ndarray:
+        return self.stamps if self.log_ns is None else self.log_ns
+
+
+@dataclass
+class Event:
+    """A ParameterEvent: ``node`` set ``values`` (name -> flat list), received at ``log_ns``;
+    ``new`` marks a declaration (``new_parameters``)."""
+
+    log_ns: int
+    node: str
+    values: dict[str, list[float]]
+    new: bool = False
+
+
+@dataclass
+class SynthBag:
+    master: Stream
+    slave: Stream
+    estimate: Stream
+    disturbance: Stream | None = None
+    commands: tuple[np.ndarray, np.ndarray] | None = None  # log times, (N, 2) values
+    events: list[Event] = field(default_factory=list)
+    #: write the disturbance topic without messages (what the recorder leaves for an
+    #: external slave) when ``disturbance`` is None
+    empty_disturbance: bool = True
+
+
+def parameter_event(ev: Event) -> bytes:
+    t = TS.types
+    Value = t['rcl_interfaces/msg/ParameterValue']
+    Param = t['rcl_interfaces/msg/Parameter']
+    e8, e0 = np.zeros(0, dtype=np.uint8), np.zeros(0, dtype=bool)
+
+    def value(v: Sequence[float]) -> Any:
+        return Value(type=8, bool_value=False, integer_value=0, double_value=0.0,
+                     string_value='', byte_array_value=e8, bool_array_value=e0,
+                     integer_array_value=np.zeros(0, dtype=np.int64),
+                     double_array_value=np.asarray(v, dtype=float), string_array_value=[])
+    params = [Param(name=k, value=value(v)) for k, v in ev.values.items()]
+    msg = t['rcl_interfaces/msg/ParameterEvent'](
+        stamp=t['builtin_interfaces/msg/Time'](sec=ev.log_ns // 10**9,
+                                               nanosec=ev.log_ns % 10**9),
+        node=ev.node, new_parameters=params if ev.new else [],
+        changed_parameters=[] if ev.new else params, deleted_parameters=[])
+    return bytes(TS.serialize_cdr(msg, 'rcl_interfaces/msg/ParameterEvent'))
+
+
+def write_bag(path: Path, rig: Any, bag: SynthBag) -> Path:
+    """Write ``bag`` (joints of ``rig``) with ``rig``'s run record; returns the path."""
+    m = MessageFactory()
+    c = rig.common
+    rows: list[tuple[int, str, bytes]] = []
+
+    def add(topic: str, names: list[str], s: Stream) -> None:
+        for ns, v, log in zip(s.stamps.tolist(), s.values, s.log().tolist()):
+            kw = {'position': None, 'velocity': None, 'effort': None, s.field_name: v}
+            rows.append((int(log), topic, m.joint_state(int(ns), names, **kw)))
+
+    add(topics.MASTER_STATE.name, list(c.master_joints), bag.master)
+    add(topics.SLAVE_STATE.name, list(c.joints), bag.slave)
+    add(topics.DISTURBANCE_ESTIMATE.name, list(c.joints), bag.estimate)
+    if bag.disturbance is not None:
+        add(topics.DISTURBANCE.name, list(c.joints), bag.disturbance)
+    if bag.commands is not None:
+        for log, v in zip(bag.commands[0].tolist(), bag.commands[1]):
+            rows.append((int(log), topics.SLAVE_COMMAND.name, m.float64_array(v)))
+    for ev in bag.events:
+        rows.append((ev.log_ns, topics.PARAMETER_EVENTS.name, parameter_event(ev)))
+    rows.sort(key=lambda r: r[0])
+    with BagWriter(path) as w:
+        names = [topics.MASTER_STATE, topics.SLAVE_STATE, topics.DISTURBANCE_ESTIMATE]
+        if bag.disturbance is not None or bag.empty_disturbance:
+            names.append(topics.DISTURBANCE)
+        if bag.commands is not None:
+            names.append(topics.SLAVE_COMMAND)
+        if bag.events:
+            names.append(topics.PARAMETER_EVENTS)
+        for t in names:
+            w.add_topic('/' + t.name.lstrip('/'), t.type_name)
+        w.add_run_record(run_record(rig, scenario='synth', argv=['test'], timing='realtime',
+                                    mode='graph', delay_steps=0, source='test'))
+        for log, topic, data in rows:
+            w.write('/' + topic.lstrip('/'), data, log, log)
+    return path

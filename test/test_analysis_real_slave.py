@@ -247,7 +247,7 @@ def test_measured_rate_and_jitter_are_the_known_ones(tmp_path: Path,
 def test_jitter_beyond_a_tenth_of_the_period_is_a_warning() -> None:
     m = {'rate_hz': 1000.0, 'slave_timing': {'rate_hz': 1000.0, 'jitter_p99_us': 150.0}}
     (w,) = slave_timing_warnings(m)
-    assert 'jitter p99 150 us' in w and '1000 us' in w
+    assert 'stray 150 us from their median at p99' in w and '1000 us' in w
     assert slave_timing_warnings({'rate_hz': 1000.0, 'slave_timing': {
         'rate_hz': 1010.0, 'jitter_p99_us': 50.0}}) == []
     assert slave_timing_warnings({'rate_hz': 1000.0}) == []  # simulate --json: no timing

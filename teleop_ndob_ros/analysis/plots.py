@@ -8,7 +8,7 @@
   without it if that is all there is, dashed);
 * Fig. 7, tracking errors ``e = q - q_m``, rad, with (solid) and without (dashed) the observer.
 
-Signals come from :func:`teleop_ndob_ros.analysis.metrics.aligned_run`, so the figures show
+Signals come from :func:`teleop_ndob_ros.analysis.align.aligned_run`, so the figures show
 exactly the samples the metrics use. Long runs are decimated to a min/max envelope of about
 two points per pixel column, which keeps every peak. Uses matplotlib's object API
 (:class:`matplotlib.figure.Figure`, Agg canvas): no pyplot, no global backend.
@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 
 from ..bag.reader import BagReader
-from .metrics import AlignedRun, AnalysisError, aligned_run
+from .align import AlignedRun, aligned_run
+from .errors import AnalysisError
 from .segments import Gains, Segment, describe, in_window
 
 FORMATS = ('png', 'svg', 'pdf')

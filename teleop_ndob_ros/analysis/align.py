@@ -1,0 +1,344 @@
+"""A recorded run's signals on one timeline (:func:`aligned_run`), for the metrics and the
+figures; ``docs/analysis.md`` says how and why.
+
+The master's samples (their header stamps) are the timeline: the reference the slave must
+track. The slave's ``q``, the estimate and the disturbance are interpolated linearly in time
+at each master stamp (:func:`~teleop_ndob_ros.core.metrics.interpolate_linear`), only inside
+each stream's span and across intervals up to :data:`GAP_FACTOR` times its median interval;
+at a stamp they share, the value is copied. A lockstep bag has one stamp grid, so every value
+is copied and the metrics are those of the offline simulator bit for bit; a 500 Hz driver
+against a 1 kHz rig, with its own phase and jitter, is interpolated and all its samples are
+used. Scenario time is ``t = (stamp - start_ns) / 1e9`` with ``start_ns = start_time_s``
+(``k period`` for a run on the grid), or from the first master stamp when the stamps are on
+another clock (the ROS time of a real robot). Joints are matched by name:
+``rig.common.joints`` for the slave side, ``master_joints`` for the master, whatever order a
+message lists them in.
+
+Without ``slave/disturbance`` (absent, or recorded without a message: a real slave) the
+disturbance is None and the estimation error unknown; the rest is aligned as usual.
+
+Parameters come from the bag's run record (``params_yaml``, written by :mod:`.record` and
+by the graph runner). A bag without a run record (written by another tool) is analysed with
+the package defaults, its rate and duration inferred from the slave stamps and sample 0 at
+its first slave stamp (any clock, a robot's wall clock too); ``notes`` say so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import topics as tp
+from ..bag.errors import BagReadError
+from ..bag.reader import BagReader, JointStateSeries
+from ..config import ConfigError, load_config_text, load_rig, resolve
+from ..core.metrics import interpolate_linear, stamp_timing
+from ..core.plant import period_ns_for
+from ..params import RigParams
+from .errors import AnalysisError
+from .record import PARAMS_YAML_KEY, start_ns
+from .segments import Gains, Segment, gain_changes, split_segments
+
+#: The topics the metrics read (``slave/disturbance`` only where the slave is simulated).
+METRIC_TOPICS = (tp.MASTER_STATE, tp.SLAVE_STATE, tp.DISTURBANCE, tp.DISTURBANCE_ESTIMATE)
+#: A slave (estimate, disturbance) interval longer than this many of its median intervals
+#: is a gap: master samples inside it are not aligned.
+GAP_FACTOR = 3.0
+
+
+@dataclass
+class RunInfo:
+    """A bag's run: its parameters and where they came from.
+
+    :param rig: the resolved parameters (recorded, or defaults for a foreign bag).
+    :param scenario: recorded scenario name, ``'unknown'`` for a foreign bag.
+    :param record: the raw run record (``{}`` if none).
+    :param notes: what was assumed.
+    """
+
+    rig: RigParams
+    scenario: str
+    record: dict[str, str] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def foreign(self) -> bool:
+        return PARAMS_YAML_KEY not in self.record
+
+
+@dataclass
+class AlignedRun:
+    """The metric signals on a common sample grid, rows = samples, columns = joints.
+
+    The rows are the master's samples (its header stamps) that the other topics span.
+
+    :param k: (N,) nearest sample indices; :param t: (N,) scenario times, s (``k period``
+        exactly for a run on the sample grid).
+    :param q_m, q: master and slave angles, rad; :param d, d_hat: disturbance and estimate,
+        N m (``d`` None when the bag has none: a real slave).
+    :param log_ns: (N,) the recorder's receive times of the master samples, ns.
+    :param segments: the gain sets in force (:mod:`.segments`), at least one.
+    :param alignment: how the slave was aligned (``aligned``, ``slave_used_share``, ...).
+    :param slave_timing: the slave's rate and jitter from its stamps
+        (:func:`~teleop_ndob_ros.core.metrics.stamp_timing`).
+    :param tau_t, tau: the commands (N m) and their scenario times, s (``tau`` None when the
+        bag has none).
+    """
+
+    info: RunInfo
+    k: np.ndarray
+    t: np.ndarray
+    q_m: np.ndarray
+    q: np.ndarray
+    d: np.ndarray | None  # None when the bag has no slave/disturbance (a real slave)
+    d_hat: np.ndarray
+    notes: list[str] = field(default_factory=list)
+    log_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    segments: list[Segment] = field(default_factory=list)
+    alignment: dict[str, Any] = field(default_factory=dict)
+    slave_timing: dict[str, Any] = field(default_factory=dict)
+    tau_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tau: np.ndarray | None = None
+
+
+def rig_from_params_yaml(text: str, *, source: str) -> RigParams:
+    """Resolve a recorded ROS 2 params file (``/**`` and one section per node) with the
+    config loader's own checks.
+
+    :raises AnalysisError: if it is not valid YAML or the values do not validate.
+    """
+    try:
+        return resolve(load_config_text(text, source=source))
+    except ConfigError as exc:
+        raise AnalysisError(f'recorded parameters do not validate: {exc}') from None
+
+
+def run_info(reader: BagReader) -> RunInfo:
+    """The run's parameters from the bag's run record, or defaults for a foreign bag."""
+    record = reader.run_record() or {}
+    source = f'{reader.path} (run record)'
+    if PARAMS_YAML_KEY in record:
+        rig = rig_from_params_yaml(record[PARAMS_YAML_KEY], source=source)
+        return RunInfo(rig=rig, scenario=record.get('scenario', 'unknown'), record=record)
+    note = ('no run record with params_yaml (a bag not written by teleop_ndob_ros): '
+            'the package defaults (paper scenario) are assumed')
+    return RunInfo(rig=load_rig(), scenario='unknown', record=record, notes=[note])
+
+
+def _columns(series: JointStateSeries, field_name: str, want: tuple[str, ...], *,
+             topic: str, path: Path, by_order_ok: bool, notes: list[str]) -> np.ndarray:
+    """The ``field_name`` columns of ``series`` in the order of ``want`` (matched by name)."""
+    arr: np.ndarray = getattr(series, field_name)
+    names = tuple(series.names)
+    if arr.shape[0] and arr.shape[1] != len(names):
+        raise AnalysisError(f'{path}: topic {topic}: {field_name} has {arr.shape[1]} values '
+                            f'but {len(names)} joint names; expected one {field_name} per '
+                            f'joint {list(want)}')
+    missing = [j for j in want if j not in names]
+    if not missing:
+        idx = [names.index(j) for j in want]
+        return arr[:, idx]
+    if by_order_ok and len(names) == len(want):
+        notes.append(f'{topic}: joints {list(names)} are not {list(want)}; taken in '
+                     'message order')
+        return arr
+    raise AnalysisError(f'{path}: topic {topic}: joints {list(names)} lack {missing}; '
+                        f"expected {list(want)} (the run's joints parameters)")
+
+
+def _increasing(series: JointStateSeries, *, topic: str, notes: list[str]
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of ``series`` rows in stamp order, one per stamp (the first received of
+    repeated stamps), and their stamps."""
+    stamp = series.stamp_ns
+    order = np.argsort(stamp, kind='stable')
+    if np.any(np.diff(stamp) < 0):
+        notes.append(f'{topic}: stamps out of order; sorted by stamp')
+    uniq, first = np.unique(stamp[order], return_index=True)
+    if len(uniq) != len(stamp):
+        notes.append(f'{topic}: {len(stamp) - len(uniq)} repeated stamps; the first of each '
+                     'kept')
+    return order[first], uniq
+
+
+def gap_limit_ns(stamps: np.ndarray) -> int:
+    """The longest interval of a stream interpolated across: :data:`GAP_FACTOR` of its
+    median interval (so up to two consecutive lost samples are bridged)."""
+    if len(stamps) < 2:
+        return 0
+    return int(GAP_FACTOR * float(np.median(np.diff(stamps))))
+
+
+def _time_origin(rig: RigParams, first_ns: int, *, foreign: bool, slave_first_ns: int,
+                 notes: list[str]) -> int:
+    """Stamp of scenario time 0: the run's ``start_time_s`` when the stamps are on that
+    sim-time base, else the first master stamp (ROS time of a real robot's run)."""
+    if foreign:
+        return slave_first_ns
+    start = start_ns(rig)
+    c = rig.common
+    if start - period_ns_for(c.rate_hz) <= first_ns <= start + int(c.duration_s * 1e9):
+        return start
+    notes.append(f'stamps are not on the sim-time base of the run (start_time_s = '
+                 f'{c.start_time_s} s): t = 0 at the first master stamp')
+    return first_ns
+
+
+def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
+    """Read the metric topics and align them by header stamp (see the module docstring).
+
+    :raises AnalysisError: if a topic is missing, empty, or lacks the run's joints.
+    """
+    info = info if info is not None else run_info(reader)
+    path = reader.path
+    notes = list(info.notes)
+    series: dict[str, JointStateSeries] = {}
+    for topic in METRIC_TOPICS:
+        try:
+            s = reader.joint_states(topic.name)
+        except BagReadError as exc:
+            if 'no topic' not in str(exc):
+                raise
+            if topic is tp.DISTURBANCE:
+                notes.append(f'no topic {topic.name} (a real slave): the estimation error '
+                             'is unknown')
+                continue
+            need = ', '.join(t.name for t in METRIC_TOPICS if t is not tp.DISTURBANCE)
+            raise AnalysisError(f'{path}: no topic {topic.name}; metrics need {need}'
+                                ) from None
+        if len(s.stamp_ns) == 0:
+            if topic is tp.DISTURBANCE:
+                # A real slave, or --slave external: the recorder subscribed, nobody published.
+                notes.append(f'topic {topic.name} has no messages (a real slave): the '
+                             'estimation error is unknown')
+                continue
+            raise AnalysisError(f'{path}: topic {topic.name} has no messages')
+        series[topic.name] = s
+    rig = info.rig
+    master, slave = series[tp.MASTER_STATE.name], series[tp.SLAVE_STATE.name]
+    if info.foreign:
+        rig, _, more = _infer_timing(rig, slave)
+        info.rig = rig
+        notes.extend(more)
+    c = rig.common
+    period = period_ns_for(c.rate_hz)
+    slave_j, master_j = tuple(c.joints), tuple(c.master_joints)
+    have_d = tp.DISTURBANCE.name in series
+    field_of = {'q_m': 'position', 'q': 'position', 'd_hat': 'effort', 'd': 'effort'}
+    topic_of = {'q_m': tp.MASTER_STATE.name, 'q': tp.SLAVE_STATE.name,
+                'd_hat': tp.DISTURBANCE_ESTIMATE.name}
+    if have_d:
+        topic_of['d'] = tp.DISTURBANCE.name
+    cols: dict[str, np.ndarray] = {}
+    stamps: dict[str, np.ndarray] = {}
+    rows: dict[str, np.ndarray] = {}
+    for key, name in topic_of.items():
+        cols[key] = _columns(series[name], field_of[key], master_j if key == 'q_m' else slave_j,
+                             topic=name, path=path, by_order_ok=info.foreign, notes=notes)
+        if cols[key].shape[1] == 0:
+            raise AnalysisError(f'{path}: topic {name} has no {field_of[key]} values')
+        rows[key], stamps[key] = _increasing(series[name], topic=name, notes=notes)
+    # The reference timeline: the master's samples (the trajectory the slave must track).
+    ref = stamps['q_m']
+    ref_log = master.t_ns[rows['q_m']]
+    slave_stamps = stamps['q']
+    t0 = _time_origin(rig, int(ref[0]), foreign=info.foreign,
+                      slave_first_ns=int(slave_stamps[0]), notes=notes)
+    ok = np.ones(len(ref), dtype=bool)
+    out: dict[str, np.ndarray] = {'q_m': cols['q_m'][rows['q_m']]}
+    alignment: dict[str, Any] = {}
+    for key in ('q', 'd_hat', 'd'):
+        if key not in topic_of:
+            continue
+        gap = gap_limit_ns(stamps[key])
+        r = interpolate_linear(ref, stamps[key], cols[key][rows[key]], gap_ns=gap)
+        out[key] = r.values
+        ok &= r.ok
+        if key == 'q':
+            alignment = {'method': 'linear interpolation in time onto master/joint_states',
+                         'gap_limit_s': gap / 1e9,
+                         'master_samples': int(len(ref)),
+                         'slave_samples': int(len(slave_stamps)),
+                         'interpolated': int(np.sum(r.ok & ~r.exact)),
+                         'slave_used': int(r.used.sum())}
+    if not np.any(ok):
+        raise AnalysisError(f'{path}: no master sample lies within the span of the slave, '
+                            'estimate and disturbance samples (nothing to align)')
+    for key in out:
+        out[key] = out[key][ok]
+    ref, ref_log = ref[ok], ref_log[ok]
+    alignment['aligned'] = int(ok.sum())
+    alignment['slave_used_share'] = alignment['slave_used'] / max(1, alignment['slave_samples'])
+    if alignment['interpolated']:
+        notes.append(f'{tp.SLAVE_STATE.name}: {alignment["interpolated"]} of '
+                     f'{alignment["master_samples"]} master samples fall between slave stamps; '
+                     f'the slave is interpolated linearly in time '
+                     f'({alignment["slave_used_share"]:.1%} of its samples used)')
+    dropped = alignment['master_samples'] - alignment['aligned']
+    if dropped:
+        notes.append(f'{dropped} master samples not aligned: before the first or after the '
+                     'last sample of the slave, estimate or disturbance, or in a gap longer '
+                     'than its gap limit')
+    expected = int(round(c.duration_s * 1e9 / period)) + 1
+    # (stamp - t0) / 1e9 from the exact int64 difference: for a lockstep run that is
+    # (k period_ns) / 1e9, the offline simulator's sample times bit for bit.
+    t = (ref - t0) / 1e9
+    if len(ref) < expected and not info.foreign:
+        notes.append(f'{len(ref)} aligned samples of the {expected} the run should have '
+                     f'(last at t = {t[-1]} s)')
+    k = np.floor_divide(ref - t0 + period // 2, period)
+    initial = Gains.of(rig)
+    segments = split_segments(initial, gain_changes(reader), ref_log, t,
+                              since='package defaults' if info.foreign else 'run record')
+    tau_t, tau = _commands(reader, ref_log, t)
+    return AlignedRun(info=info, k=k, t=t, q_m=out['q_m'], q=out['q'], d=out.get('d'),
+                      d_hat=out['d_hat'], notes=notes, log_ns=ref_log, segments=segments,
+                      alignment=alignment, slave_timing=_slave_timing(slave, slave_stamps),
+                      tau_t=tau_t, tau=tau)
+
+
+def _slave_timing(slave: JointStateSeries, stamps: np.ndarray) -> dict[str, Any]:
+    out = stamp_timing(stamps)
+    out['repeated_stamps'] = int(len(slave.stamp_ns) - len(stamps))
+    return out
+
+
+def _commands(reader: BagReader, ref_log: np.ndarray, t: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray | None]:
+    """The commands ``τ`` (N m) and their scenario times: a command has no stamp, so its
+    time is that of the newest master sample the recorder had received before it."""
+    try:
+        cmd = reader.float64_arrays(tp.SLAVE_COMMAND.name)
+    except BagReadError:
+        return np.zeros(0), None
+    if cmd.data.shape[0] == 0:
+        return np.zeros(0), None
+    idx = np.searchsorted(np.maximum.accumulate(ref_log), cmd.t_ns, side='right') - 1
+    keep = idx >= 0
+    return t[idx[keep]], cmd.data[keep]
+
+
+def _infer_timing(rig: RigParams, slave: JointStateSeries
+                  ) -> tuple[RigParams, int, list[str]]:
+    """Rate and duration of a foreign bag from its slave stamps, and its first stamp (ns;
+    any clock, e.g. the wall clock of a real robot, so it is not put into the parameters)."""
+    stamps = np.unique(slave.stamp_ns)
+    notes = []
+    over: dict[str, Any] = {}
+    if len(stamps) > 1:
+        period = int(np.median(np.diff(stamps)))
+        rate = 1e9 / period
+        over['rate_hz'] = rate
+        over['duration_s'] = max(float(stamps[-1] - stamps[0]) / 1e9, 1e-3)
+        if rig.common.t_from_s >= over['duration_s']:
+            over['t_from_s'] = 0.0
+        notes.append(f'rate {rate:g} Hz and duration {over["duration_s"]:g} s inferred from '
+                     f'the slave stamps; sample 0 is the first slave stamp')
+    try:
+        rig = load_rig(overrides={'common': over})
+    except ConfigError as exc:
+        raise AnalysisError(f'cannot infer the timing of a foreign bag: {exc}') from None
+    return rig, int(stamps[0]), notes

@@ -131,44 +131,44 @@ A_NS = 40_000  # the slave's stamp jitter: +40 us on even samples, -40 us on odd
 PHASE_NS = 300_000
 
 
-def _slave_line(stamps: np.ndarray) -> np.ndarray:
+def _slave_line(stamps: np.ndarray, origin: int = START_NS) -> np.ndarray:
     """The slave's joint angles, linear in time (rad), so linear interpolation is exact."""
-    t = (stamps - START_NS) / 1e9
+    t = (stamps - origin) / 1e9
     return np.column_stack([0.1 + 0.5 * t, -0.2 + 0.25 * t])
 
 
-def _d(stamps: np.ndarray) -> np.ndarray:
-    t = (stamps - START_NS) / 1e9
+def _d(stamps: np.ndarray, origin: int = START_NS) -> np.ndarray:
+    t = (stamps - origin) / 1e9
     return np.column_stack([1.0 + 2.0 * t, 3.0 - t])
 
 
-def _d_hat(stamps: np.ndarray) -> np.ndarray:
-    t = (stamps - START_NS) / 1e9
+def _d_hat(stamps: np.ndarray, origin: int = START_NS) -> np.ndarray:
+    t = (stamps - origin) / 1e9
     return np.column_stack([0.9 + 2.0 * t, 3.2 - 1.1 * t])
 
 
-def _q_m(stamps: np.ndarray) -> np.ndarray:
-    t = (stamps - START_NS) / 1e9
+def _q_m(stamps: np.ndarray, origin: int = START_NS) -> np.ndarray:
+    t = (stamps - origin) / 1e9
     return np.column_stack([np.sin(t), np.cos(t)])
 
 
-def _async_bag(path: Path, *, drop: slice | None = None) -> tuple[Any, Path, np.ndarray,
-                                                                  np.ndarray]:
+def _async_bag(path: Path, *, drop: slice | None = None, origin: int = START_NS
+               ) -> tuple[Any, Path, np.ndarray, np.ndarray]:
     """Master at 1 kHz on the rig's grid for 2 s; slave, estimate and disturbance at 500 Hz
     with a 0.3 ms phase and ±40 us alternating jitter (998 intervals); ``drop`` removes
     slave-side samples (a gap). Returns the rig, the bag, master and slave stamps."""
     rig = load_rig(None, 'paper', {'common': {'duration_s': 2.0, 't_from_s': 0.5}})
     k = np.arange(2001)
-    master = START_NS + k * MS
+    master = origin + k * MS
     j = np.arange(999)
-    slave = START_NS + PHASE_NS + j * 2 * MS + np.where(j % 2 == 0, A_NS, -A_NS)
+    slave = origin + PHASE_NS + j * 2 * MS + np.where(j % 2 == 0, A_NS, -A_NS)
     if drop is not None:
         slave = np.delete(slave, np.arange(len(slave))[drop])
     write_bag(path, rig, SynthBag(
-        master=Stream(master, _q_m(master)),
-        slave=Stream(slave, _slave_line(slave)),
-        estimate=Stream(slave, _d_hat(slave), field_name='effort'),
-        disturbance=Stream(slave, _d(slave), field_name='effort')))
+        master=Stream(master, _q_m(master, origin)),
+        slave=Stream(slave, _slave_line(slave, origin)),
+        estimate=Stream(slave, _d_hat(slave, origin), field_name='effort'),
+        disturbance=Stream(slave, _d(slave, origin), field_name='effort')))
     return rig, path, master, slave
 
 
@@ -202,6 +202,19 @@ def test_a_500hz_slave_is_interpolated_onto_the_1khz_master(tmp_path: Path) -> N
                 'estimation_rms', 'estimation_norm_max'):
         np.testing.assert_allclose(m[key], want[key], rtol=1e-12, atol=1e-14, err_msg=key)
     assert any('interpolated linearly' in n for n in m['notes'])
+
+
+def test_ros_time_stamps_give_the_same_metrics(tmp_path: Path) -> None:
+    """A realtime run stamped on the ROS clock (about 1.8e18 ns): scenario time starts at the
+    first master stamp, and the metrics equal those of the same run on the sim-time base."""
+    _, sim_base, _, _ = _async_bag(tmp_path / 'sim')
+    _, ros_time, _, _ = _async_bag(tmp_path / 'ros', origin=1_797_281_340_997_523_069)
+    a, b = bag_metrics(sim_base), bag_metrics(ros_time)
+    assert any('t = 0 at the first master stamp' in n for n in b['notes'])
+    for key in ('samples', 'alignment', 'slave_timing', 'within_bounds', 'segments'):
+        assert a[key] == b[key], key
+    for key in ('tracking_rms_rad', 'tracking_norm_max_rad', 'estimation_rms'):
+        np.testing.assert_allclose(b[key], a[key], rtol=1e-9, err_msg=key)
 
 
 def test_a_gap_in_the_slave_is_not_bridged(tmp_path: Path) -> None:

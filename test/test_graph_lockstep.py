@@ -132,6 +132,9 @@ def test_external_slave_standin_driver(tmp_path: Path, domain_id: int) -> None:
         out, _ = driver.communicate(timeout=10)
     assert res.ok, res.error
     assert 'slave_sim' not in res.node_exit_codes
+    # A real slave has no ground truth: the run is scored, the estimation error unknown.
+    assert res.metrics is not None, res.metrics_error
+    assert res.metrics['estimation_norm_max'] is None and res.metrics['samples'] > 0
     n = round(0.5 * rig.common.rate_hz) + 1
     assert res.steps == n
     assert driver.returncode == 0

@@ -152,8 +152,8 @@ def _q_m(stamps: np.ndarray, origin: int = START_NS) -> np.ndarray:
     return np.column_stack([np.sin(t), np.cos(t)])
 
 
-def _async_bag(path: Path, *, drop: slice | None = None, origin: int = START_NS
-               ) -> tuple[Any, Path, np.ndarray, np.ndarray]:
+def _async_bag(path: Path, *, drop: slice | None = None, origin: int = START_NS,
+               estimates: int | None = None) -> tuple[Any, Path, np.ndarray, np.ndarray]:
     """Master at 1 kHz on the rig's grid for 2 s; slave, estimate and disturbance at 500 Hz
     with a 0.3 ms phase and ±40 us alternating jitter (998 intervals); ``drop`` removes
     slave-side samples (a gap). Returns the rig, the bag, master and slave stamps."""
@@ -167,7 +167,8 @@ def _async_bag(path: Path, *, drop: slice | None = None, origin: int = START_NS
     write_bag(path, rig, SynthBag(
         master=Stream(master, _q_m(master, origin)),
         slave=Stream(slave, _slave_line(slave, origin)),
-        estimate=Stream(slave, _d_hat(slave, origin), field_name='effort'),
+        estimate=Stream(slave[:estimates], _d_hat(slave[:estimates], origin),
+                        field_name='effort'),
         disturbance=Stream(slave, _d(slave, origin), field_name='effort')))
     return rig, path, master, slave
 
@@ -230,6 +231,16 @@ def test_a_gap_in_the_slave_is_not_bridged(tmp_path: Path) -> None:
     np.testing.assert_allclose(m['tracking_norm_max_rad'], want['tracking_norm_max_rad'],
                                rtol=1e-12)
     assert any('not aligned' in n for n in m['notes'])
+
+
+def test_samples_are_used_only_where_every_topic_is(tmp_path: Path) -> None:
+    """The observer's estimates stop after 500 of 999 slave samples: the master samples
+    after them are not aligned, and the slave samples they would use are not counted."""
+    _, bag, master, slave = _async_bag(tmp_path / 'ndob_died', estimates=500)
+    al = bag_metrics(bag)['alignment']
+    inside = (master >= slave[0]) & (master <= slave[499])
+    assert al['aligned'] == inside.sum() and al['slave_used'] == 500
+    assert al['slave_used_share'] == pytest.approx(500 / 999)
 
 
 def test_measured_rate_and_jitter_are_the_known_ones(tmp_path: Path,

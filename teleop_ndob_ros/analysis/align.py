@@ -249,35 +249,39 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
                       slave_first_ns=int(slave_stamps[0]), notes=notes)
     ok = np.ones(len(ref), dtype=bool)
     out: dict[str, np.ndarray] = {'q_m': cols['q_m'][rows['q_m']]}
-    alignment: dict[str, Any] = {}
+    gaps: dict[str, int] = {}
+    slave_exact = ok
     for key in ('q', 'd_hat', 'd'):
         if key not in topic_of:
             continue
-        gap = gap_limit_ns(stamps[key])
-        r = interpolate_linear(ref, stamps[key], cols[key][rows[key]], gap_ns=gap)
+        gaps[key] = gap_limit_ns(stamps[key])
+        r = interpolate_linear(ref, stamps[key], cols[key][rows[key]], gap_ns=gaps[key])
         out[key] = r.values
         ok &= r.ok
         if key == 'q':
-            alignment = {'method': 'linear interpolation in time onto master/joint_states',
-                         'gap_limit_s': gap / 1e9,
-                         'master_samples': int(len(ref)),
-                         'slave_samples': int(len(slave_stamps)),
-                         'interpolated': int(np.sum(r.ok & ~r.exact)),
-                         'slave_used': int(r.used.sum())}
+            slave_exact = r.exact
     if not np.any(ok):
         raise AnalysisError(f'{path}: no master sample lies within the span of the slave, '
                             'estimate and disturbance samples (nothing to align)')
     for key in out:
         out[key] = out[key][ok]
+    n_ref = len(ref)
     ref, ref_log = ref[ok], ref_log[ok]
-    alignment['aligned'] = int(ok.sum())
-    alignment['slave_used_share'] = alignment['slave_used'] / max(1, alignment['slave_samples'])
+    # The slave samples the kept master samples use (not those dropped for another topic).
+    used = interpolate_linear(ref, slave_stamps, np.zeros((len(slave_stamps), 0)),
+                              gap_ns=gaps['q']).used
+    alignment: dict[str, Any] = {
+        'method': 'linear interpolation in time onto master/joint_states',
+        'gap_limit_s': gaps['q'] / 1e9, 'master_samples': n_ref, 'aligned': int(ok.sum()),
+        'interpolated': int(np.sum(ok & ~slave_exact)),
+        'slave_samples': int(len(slave_stamps)), 'slave_used': int(used.sum()),
+        'slave_used_share': float(used.sum()) / max(1, len(slave_stamps))}
     if alignment['interpolated']:
         notes.append(f'{tp.SLAVE_STATE.name}: {alignment["interpolated"]} of '
                      f'{alignment["master_samples"]} master samples fall between slave stamps; '
                      f'the slave is interpolated linearly in time '
                      f'({alignment["slave_used_share"]:.1%} of its samples used)')
-    dropped = alignment['master_samples'] - alignment['aligned']
+    dropped = n_ref - int(ok.sum())
     if dropped:
         notes.append(f'{dropped} master samples not aligned: before the first or after the '
                      'last sample of the slave, estimate or disturbance, or in a gap longer '

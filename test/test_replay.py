@@ -162,7 +162,8 @@ def test_start_offset_skips_the_first_seconds(bag: Path, ros_context: Any,
                                               executor: Any) -> None:
     offset = 0.2
     rec = [r for r in _recorded(bag, ['/js', '/arr']) if r[1] >= T0 + offset * 1e9]
-    _, col, t_resume = _play(executor, ros_context, bag, ReplayOptions(start_offset_s=offset),
+    _, col, t_resume = _play(executor, ros_context, bag,
+                             ReplayOptions(start_offset_s=offset, exclude_topics=('/clock',)),
                              {'/js': JointState, '/arr': Float64MultiArray}, len(rec))
     assert [d for _, _, d in col.got] == [d for _, _, d in rec]
     # The first message after the offset comes at its time past the offset, not later.

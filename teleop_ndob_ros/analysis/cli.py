@@ -78,6 +78,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
 # -- replay -----------------------------------------------------------------------------------
 #: ``ros2 bag play --clock`` without a value publishes at this rate (Hz).
 DEFAULT_CLOCK_HZ = 40.0
+#: How long replay waits for subscribers before playing, and for acknowledgements (ms).
+DEFAULT_WAIT_FOR_SUBSCRIBERS_S = 5.0
+DEFAULT_WAIT_FOR_ALL_ACKED_MS = 5000
 
 
 def add_replay_arguments(p: argparse.ArgumentParser) -> None:
@@ -100,6 +103,16 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
                    help='start the playback this many seconds into the bag')
     p.add_argument('-p', '--start-paused', action='store_true',
                    help='start paused; resume with Enter on stdin or SIGUSR1')
+    p.add_argument('-d', '--delay', type=float, default=0.0, metavar='S',
+                   help='sleep this long before playing (each loop; default 0)')
+    p.add_argument('--wait-for-subscribers', type=float, default=DEFAULT_WAIT_FOR_SUBSCRIBERS_S,
+                   metavar='S', help='before playing, wait up to S seconds until every '
+                   'replayed topic has a subscriber (default '
+                   f'{DEFAULT_WAIT_FOR_SUBSCRIBERS_S:g}; 0: do not wait)')
+    p.add_argument('--wait-for-all-acked', type=int, default=DEFAULT_WAIT_FOR_ALL_ACKED_MS,
+                   metavar='MS', help='wait up to MS ms for reliable subscribers to '
+                   'acknowledge, at each pacing checkpoint and at the end (default '
+                   f'{DEFAULT_WAIT_FOR_ALL_ACKED_MS}; 0: forever; -1: never, no pacing)')
     p.add_argument('--domain-id', type=int, default=None, metavar='N',
                    help='ROS domain id (default: ROS_DOMAIN_ID)')
 

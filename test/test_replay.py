@@ -122,7 +122,9 @@ def _play(executor: Any, ctx: Any, bag: Path, options: ReplayOptions,
         t == '/clock' and options.clock_hz > 0)]
     wait_for(lambda: all(player.subscription_count(t) >= 1 for t in matched), 10.0,
              what='replay publishers matched', spin=_spin(executor))
-    assert player.paused and not col.got
+    wait_for(player.ready.is_set, 20.0, what='player ready', spin=_spin(executor))
+    # Paused: nothing but /clock (which, as in ros2 bag play, ticks the paused time).
+    assert player.paused and not [g for g in col.got if g[0] != '/clock']
     t_resume = time.monotonic()
     player.resume()
     wait_for(lambda: len([g for g in col.got if g[0] != '/clock']) >= expect
@@ -330,3 +332,34 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
                            capture_output=True, text=True, timeout=60)
         assert p.returncode == 2 and p.stderr.count('\n') == 1, p.stderr
         assert 'Traceback' not in p.stderr
+
+
+def test_a_fast_clock_does_not_starve_playback(bag: Path, domain_id: int, ros_context: Any,
+                                               executor: Any) -> None:
+    """``replay --clock 1e5`` (issue 16): the clock ticks are interleaved with the messages in
+    the player thread and skipped when late, so the messages keep their recorded timing."""
+    rec = _recorded(bag, ['/js', '/arr'])
+    col = Collector(ros_context, {'/js': JointState, '/arr': Float64MultiArray})
+    executor.add_node(col)
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'teleop_ndob_ros.analysis.replay', str(bag), '--clock', '1e5',
+         '--wait-for-subscribers', '60', '--domain-id', str(domain_id)],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
+        text=True)
+    try:  # spin meanwhile: arrival times are taken in the callbacks
+        wait_for(lambda: len(col.got) >= len(rec) and proc.poll() is not None, 120.0,
+                 what='replayed messages and the end of replay', spin=_spin(executor))
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    for topic in ('/js', '/arr'):  # two writers: in order per topic
+        assert [d for _, _, d in col.on(topic)] == [d for t, _, d in rec if t == topic]
+    when = {d: a for _, a, d in col.got}
+    arrival = np.array([when[d] for _, _, d in rec])
+    planned = (np.array([ns for _, ns, _ in rec]) - rec[0][1]) / 1e9
+    np.testing.assert_allclose(arrival - arrival[0], planned, atol=TOL_S)
+    assert 'skipped while messages were due' in err

@@ -212,6 +212,10 @@ def history_depth(base: int, rate_hz: float | None, count: int, rate: float) -> 
     return max(base, min(want, MAX_HISTORY, count))
 
 
+#: After its publishers matched their subscribers, the player waits this long (s) for the
+#: subscribers to match it back (discovery is two-way) before the first message.
+DISCOVERY_SETTLE_S = 1.0
+
 #: What the graph names a subscription's node before its participant's data arrived.
 _UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 
@@ -406,6 +410,8 @@ class ReplayNode(Node):
         #: ``/clock`` ticks published and ticks skipped because the player was busy.
         self.clock_ticks = 0
         self.clock_skipped = 0
+        #: Set when the player has waited for subscribers and plays (or waits for resume).
+        self.ready = threading.Event()
         self.done = threading.Event()
         self.error: BaseException | None = None
         self._thread: threading.Thread | None = None
@@ -515,6 +521,10 @@ class ReplayNode(Node):
         else:
             self._on_note(f'subscribers matched on all {len(self.replay_topics)} topics '
                           f'after {time.monotonic() - t0:.2f} s')
+        if len(left) < len(self.replay_topics):
+            # Matching is two-way: a subscriber may not have matched this writer yet when
+            # the writer has matched it, and a VOLATILE reader drops what came before.
+            self._head.sleep(DISCOVERY_SETTLE_S)
 
     def _snapshot(self, name: str) -> list[str]:
         """Note the topic's subscribers (first seen now) and return their GIDs."""
@@ -610,6 +620,7 @@ class ReplayNode(Node):
             self._head.jump(self._from_ns)
             if not self.options.start_paused:
                 self._head.resume()
+            self.ready.set()
             self._next_tick = time.monotonic()
             check_ns = int(HISTORY_S / 2 * self.options.rate * 1e9)  # bag time
             while not self._head.stopped:

@@ -10,10 +10,11 @@ import argparse
 import importlib
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from . import __version__
 from .config import ConfigError, load_config, resolve
@@ -215,11 +216,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _QuietPipe:
+    """``sys.stdout`` that ends the program quietly, exit status 0, when the reader of the
+    pipe has gone (``teleop-ndob metrics BAG | head``), as command-line tools do. It acts at
+    the failing write, before any subcommand's error handling can report a BrokenPipeError.
+    """
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            n: int = self._stream.write(text)
+            return n
+        except BrokenPipeError:
+            self._gone()
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._gone()
+
+    def _gone(self) -> NoReturn:
+        # What is still buffered goes to /dev/null, so Python's flush at exit succeeds.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, self._stream.fileno())
+        os.close(devnull)
+        raise SystemExit(0)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if sys.stdout is sys.__stdout__ and sys.stdout is not None:
+        sys.stdout = _QuietPipe(sys.stdout)  # type: ignore[assignment]
     try:
         rc: int = args.func(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit
         return rc
     except (CliError, ConfigError) as exc:
         eprint(f'teleop-ndob {args.command}: error: {exc}')
@@ -227,9 +264,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         eprint(f'teleop-ndob {args.command}: interrupted')
         return 130
-    except BrokenPipeError:  # stdout closed early (`| head`): not an error of ours
-        sys.stdout = None  # type: ignore[assignment]
-        return 0
     except Exception as exc:  # a known error class from a subsystem
         if type(exc).__name__.endswith('Error') and getattr(exc, 'user_facing', True) and (
                 type(exc).__module__.startswith('teleop_ndob_ros')):

@@ -29,7 +29,7 @@ PAPER_L = np.array([[0.0, -1.0], [100.0, 10.0]])  # (46)
 PAPER_P1 = 10.0 * np.eye(2)
 PAPER_P2 = 10.0 * np.eye(2)
 PAYLOAD_KG = 30.0
-# NOTES.md: both arms start at rest here (upper arm along x, forearm along y).
+# docs/equations.md: both arms start at rest here (upper arm along x, forearm along y).
 Q0 = np.array([0.0, np.pi / 2])
 
 PAPER_DURATION_S = 60.0

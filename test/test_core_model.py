@@ -222,7 +222,7 @@ def test_jacobian_equals_finite_differences_of_forward_kinematics(arm: TwoLinkAr
 
 
 def test_forward_kinematics_uses_absolute_angles() -> None:
-    # NOTES.md: q = [0, π/2] puts the upper arm along x and the forearm along y.
+    # docs/equations.md: q = [0, π/2] puts the upper arm along x and the forearm along y.
     assert_allclose(master_arm().forward_kinematics(Q0), [0.6, 0.6], atol=1e-15)
     assert_allclose(master_arm().forward_kinematics([0.3, 0.3]),
                     1.2 * np.array([math.cos(0.3), math.sin(0.3)]), atol=1e-15)
@@ -242,7 +242,8 @@ def test_forward_dynamics_inverts_the_equation_of_motion(arm: TwoLinkArm) -> Non
 
 
 def test_slave_inertia_determinant_matches_notes() -> None:
-    # NOTES.md: with the 30 kg payload det M is about 130 at q = [0, π/2] and drops to about 5
+    # docs/equations.md:
+    # with the 30 kg payload det M is about 130 at q = [0, π/2] and drops to about 5
     # where cos(q2 - q1) = ±1. The note rounds to those figures, so that is the tolerance.
     slave = slave_arm()
     assert np.linalg.det(slave.mass_matrix(Q0)) == pytest.approx(130.0, abs=5.0)

@@ -53,7 +53,7 @@ def test_paper_gain_is_accepted_with_the_noted_eigenvalues() -> None:
     eig = np.sort_complex(np.linalg.eigvals(-Lm))
     # -L has trace -10 and determinant 100: λ² + 10 λ + 100 = 0, λ = -5 ± i √75.
     assert_allclose(eig, [-5 - 1j * math.sqrt(75.0), -5 + 1j * math.sqrt(75.0)], atol=1e-12)
-    assert_allclose(eig.imag, [-8.66, 8.66], atol=0.005)  # NOTES.md's rounding
+    assert_allclose(eig.imag, [-8.66, 8.66], atol=0.005)  # docs/equations.md's rounding
     NonlinearDisturbanceObserver(slave_arm(), PAPER_L)  # and the observer takes it
     # A flat row-major list is the ROS-parameter form of the same matrix.
     assert_allclose(validate_observer_gain(PAPER_L.reshape(-1).tolist(), 2), PAPER_L)

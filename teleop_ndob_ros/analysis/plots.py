@@ -3,7 +3,7 @@
 * Fig. 4, disturbance estimation: ``d`` (dotted) and ``d̂`` (solid) per joint, N m;
 * Fig. 5, trajectory tracking: master ``q_m`` (dotted, the reference), slave with the
   observer (solid) and without (dashed), rad, unwrapped (the frictionless master keeps
-  turning, NOTES.md);
+  turning, docs/equations.md);
 * Fig. 6, estimation errors ``e_d = d - d̂``, N m (the run with the observer; the run
   without it if that is all there is, dashed);
 * Fig. 7, tracking errors ``e = q - q_m``, rad, with (solid) and without (dashed) the observer.

@@ -116,8 +116,13 @@ def format_info(reader: BagReader) -> str:
         lines.append(pad + f'repair with: teleop-ndob reindex {base}')
     run = reader.run_record()
     if run:
-        items = sorted(run.items())
-        shown = [f'{k}: {v if len(v) <= 120 else v[:117] + "..."}' for k, v in items]
+        shown = []
+        for k, v in sorted(run.items()):
+            if '\n' in v.strip('\n'):  # params_yaml: the whole file, as a YAML block
+                shown.append(f'{k}: |')
+                shown.extend('  ' + line for line in v.strip('\n').splitlines())
+            else:
+                shown.append(f'{k}: {v.strip()}')
         lines.append('Run record:        ' + shown[0])
         lines.extend(pad + s for s in shown[1:])
     return '\n'.join(lines) + '\n'

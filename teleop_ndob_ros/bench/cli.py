@@ -12,6 +12,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -88,6 +89,11 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
             w.writerow({k: ('' if v is None else v) for k, v in r.items()})
 
 
+def _cell(text: str) -> str:
+    """``text`` whole, as one Markdown table cell: lines joined, ``|`` escaped."""
+    return ' '.join(text.split()).replace('|', '\\|')
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     head = ('| # | L scale s | p gain g | RMS ‖e‖ [rad] | max ‖e‖ [rad] | RMS e1, e2 [rad] | '
             'max ‖e_d‖ [N m] | note |')
@@ -97,7 +103,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
         return '–' if v is None else f'{v:.3e}'
 
     for r in rows:
-        note = '' if r['valid'] else f"invalid: {str(r['error']).splitlines()[0][:80]}"
+        note = '' if r['valid'] else f"invalid: {_cell(str(r['error']))}"
         lines.append(f"| {r['member']} | {r['l_scale']:.4g} | {r['p_gain']:.4g} | "
                      f"{f(r['tracking_rms_norm_rad'])} | {f(r['tracking_norm_max_rad'])} | "
                      f"{f(r['tracking_rms_rad_1'])}, {f(r['tracking_rms_rad_2'])} | "
@@ -228,6 +234,9 @@ def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser])
         description='L = s L0 for each s of --l-scale, p1 = p2 = g I for each g of --p-gain; '
                     'every (s, g) is one member of one batched offline run.')
     add_run_options(p)
+    # `--l-scale -1,1`: argparse (before Python 3.13) takes '-1,1' for an option because it
+    # is not a plain negative number. Python 3.13's own test: a '-' then a digit is a value.
+    p._negative_number_matcher = re.compile(r'-\.?\d')
     p.add_argument('--l-scale', default='0.25:4:9', metavar='SPEC',
                    help='NDOB gain factors s: START:STOP:COUNT or a comma list '
                         '(default 0.25:4:9)')

@@ -1,7 +1,8 @@
 """The filtered derivative the ``ttc`` node uses when ``master_acceleration_source`` is
 ``differentiate``: an estimate of ``q̈_m`` from sampled master velocities ``q̇_m``.
 
-A real master (NOTES.md, "where q̈_m comes from") measures positions and velocities but not
+A real master (docs/equations.md, "where q̈_m comes from")
+measures positions and velocities but not
 accelerations, so the controller (20) needs ``q̈_m`` estimated. The estimator is the backward
 difference of the velocity, smoothed by a first-order low-pass with cut-off ``f_c`` whose pole
 is matched exactly (``a = e^{-h/τ}``, ``τ = 1 / (2π f_c)``)::

@@ -2,7 +2,7 @@
 
 The observer estimates ``d`` in ``M(q) q̈ + C + f + g = τ + d`` (7) from positions and
 velocities only. With the auxiliary state ``δ = d̂ - p(q, q̇)`` (10) and
-``p(q, q̇) = L M(q) q̇ + r(q)`` (13), eq. (15) as corrected in NOTES.md reads::
+``p(q, q̇) = L M(q) q̇ + r(q)`` (13), eq. (15) as corrected in docs/equations.md reads::
 
     δ̇ = -L δ - (L Ṁ(q, q̇) q̇ + (∂r/∂q) q̇) + L (C + f + g - τ - p)        (15)
     d̂ = δ + p                                                              (10)

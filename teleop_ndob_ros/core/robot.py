@@ -137,7 +137,8 @@ class TwoLinkArm:
         M = [[J1 + m1 l1²/4 + (m2 + m) l1²,  h cos Δ],
              [h cos Δ,  J2 + m2 l2²/4 + m l2²]]             (38), (39), (41), (42)
         C = [-h q̇2² sin Δ,  h q̇1² sin Δ]                     (40), (43)
-        J = [[-l1 sin q1, -l2 sin q2], [l1 cos q1, l2 cos q2]]   (44), corrected (NOTES.md)
+        J = [[-l1 sin q1, -l2 sin q2], [l1 cos q1, l2 cos q2]]   (44), corrected
+                                                    (docs/equations.md)
 
     The payload ``m`` is a point mass at the tip; with ``m = 0`` these are the master's
     (38)-(40). Viscous friction ``f = b q̇`` and gravity along -y are optional extras (both 0

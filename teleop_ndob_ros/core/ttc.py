@@ -2,7 +2,8 @@
 
 ``τ = C(q, q̇) + f(q, q̇) + g(q) - d̂ + M(q) (q̈_m - p1 ė - p2 e)``, ``e = q - q_m`` (20).
 
-The printed ``- ḋ`` is a typo for ``- d̂`` (NOTES.md): only with ``d̂`` does substituting
+The printed ``- ḋ`` is a typo for ``- d̂`` (docs/equations.md):
+only with ``d̂`` does substituting
 (20) into (7) give ``ë + p1 ė + p2 e = M⁻¹(q) e_d`` (21). In "no observer" mode ``d̂ ≡ 0``.
 """
 

@@ -1,5 +1,5 @@
 """``master_sim``: the simulated master arm, driven by the human force only (``τ = Jᵀ F_H``,
-no motor torque; NOTES.md erratum for eq. 6).
+no motor torque; docs/equations.md erratum for eq. 6).
 
 Lockstep, on the k-th ``human/force`` message ``F_k``: for k > 0 the arm moves from ``t_{k-1}``
 to ``t_k`` with the force ramped ``F_{k-1} -> F_k`` (first-order hold, exactly as

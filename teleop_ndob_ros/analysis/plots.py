@@ -24,12 +24,15 @@ from typing import Any
 
 import numpy as np
 
+from .. import topics as tp
 from ..bag.reader import BagReader
 from .metrics import AlignedRun, AnalysisError, aligned_run
 
 FORMATS = ('png', 'svg', 'pdf')
 FIGSIZE_IN = (8.0, 5.0)
 MAX_POINTS = 3000  # per line, after min/max decimation
+#: Larger magnitudes cannot be drawn: axis spans and tick steps overflow a float.
+MAX_DRAWABLE = 1e150
 
 
 @dataclass
@@ -59,6 +62,7 @@ def load_runs(bags: Sequence[str | os.PathLike[str]]) -> Runs:
     for b in bags:
         with BagReader(b) as reader:
             runs.append(aligned_run(reader))
+            check_drawable(runs[-1], reader.path)
     if len(runs) == 1:
         r = runs[0]
         return Runs(r, None) if r.info.rig.ttc.use_observer else Runs(None, r)
@@ -67,6 +71,30 @@ def load_runs(bags: Sequence[str | os.PathLike[str]]) -> Runs:
             a.info.rig.ttc.use_observer != b2.info.rig.ttc.use_observer):
         return Runs(a, b2) if a.info.rig.ttc.use_observer else Runs(b2, a)
     return Runs(a, b2)
+
+
+def check_drawable(run: AlignedRun, path: os.PathLike[str] | str) -> None:
+    """Refuse signals a figure cannot draw, naming the topic, field, joint and time.
+
+    :raises AnalysisError: for a NaN, an infinity or a magnitude above :data:`MAX_DRAWABLE`.
+    """
+    c = run.info.rig.common
+    signals = [(run.q_m, tp.MASTER_STATE.name, 'position', c.master_joints),
+               (run.q, tp.SLAVE_STATE.name, 'position', c.joints),
+               (run.d_hat, tp.DISTURBANCE_ESTIMATE.name, 'effort', c.joints)]
+    if run.d is not None:
+        signals.append((run.d, tp.DISTURBANCE.name, 'effort', c.joints))
+    for values, topic, field_name, joints in signals:
+        with np.errstate(invalid='ignore'):
+            bad = ~np.isfinite(values) | (np.abs(values) > MAX_DRAWABLE)
+        if not bad.any():
+            continue
+        row, col = (int(i) for i in np.argwhere(bad)[0])
+        joint = joints[col] if col < len(joints) else f'#{col}'
+        raise AnalysisError(
+            f'{path}: topic {topic}: {field_name}[{joint}] = {float(values[row, col])!r} at '
+            f't = {run.t[row]:.3f} s (sample {int(run.k[row])}; {int(bad.sum())} such '
+            f'values); a figure needs finite values of magnitude <= {MAX_DRAWABLE:g}')
 
 
 def decimate(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS

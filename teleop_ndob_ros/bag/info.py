@@ -184,6 +184,22 @@ def _old_custom_data(reader: BagReader) -> dict[str, str]:
     return {}
 
 
+def _close_quietly(writer: BagWriter) -> None:
+    try:
+        writer.close()
+    except BagWriteError:
+        pass  # the first failure is the one reported
+
+
+def _rebuild_failed(bag: Path, tmp: Path, exc: BagWriteError, size: int) -> BagWriteError:
+    """The writer's error about the temporary copy, said of the bag: the temporary
+    directory is gone, so its path and the advice to reindex it mean nothing to the user."""
+    detail = str(exc).split('. What was written')[0].replace(f'bag {tmp}: ', '')
+    return BagWriteError(f'{bag}: cannot write the rebuilt bag beside it ({detail}); the bag '
+                         f'is unchanged. reindex needs about {_format_size(size)} free in '
+                         f'{bag.parent}')
+
+
 def reindex(path: str | os.PathLike[str]) -> ReindexResult:
     """Rebuild the MCAP summary/index and metadata.yaml of a bag directory.
 
@@ -245,8 +261,12 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
                 writer.write(ids[msg_.topic], msg_.data, msg_.log_time_ns,
                              msg_.publish_time_ns, sequence=seq)
             writer.close()
+        except BagWriteError as exc:
+            _close_quietly(writer)
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise _rebuild_failed(bag, tmp, exc, reader.bag_size) from None
         except BaseException:
-            writer.close()
+            _close_quietly(writer)
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         counts = writer.message_counts()

@@ -15,6 +15,7 @@ directory first, so the original stays as it was if anything fails.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -185,10 +186,8 @@ def _old_custom_data(reader: BagReader) -> dict[str, str]:
 
 
 def _close_quietly(writer: BagWriter) -> None:
-    try:
+    with contextlib.suppress(BagWriteError):  # the first failure is the one reported
         writer.close()
-    except BagWriteError:
-        pass  # the first failure is the one reported
 
 
 def _rebuild_failed(bag: Path, tmp: Path, exc: BagWriteError, size: int) -> BagWriteError:

@@ -223,6 +223,12 @@ def test_bad_options_are_clear_errors(bag: Path, ros_context: Any) -> None:
         ReplayOptions(rate=0)
     with pytest.raises(ReplayError, match='old_topic:=new_topic'):
         ReplayOptions(remap=('nothing',))
+    with pytest.raises(ReplayError, match=r'--wait-for-all-acked -2: .*-1 \(do not wait\)'):
+        ReplayOptions(wait_for_all_acked_ms=-2)
+    with pytest.raises(ReplayError, match=r'--wait-for-subscribers -1\.0: expected a timeout'):
+        ReplayOptions(wait_for_subscribers_s=-1.0)
+    with pytest.raises(ReplayError, match=r'--delay -0\.5: expected >= 0 s'):
+        ReplayOptions(delay_s=-0.5)
     with pytest.raises(ReplayError, match='--topics /nope: no such topic'):
         ReplayNode(bag, options=ReplayOptions(topics=('/nope',)), context=ros_context)
 
@@ -362,4 +368,4 @@ def test_a_fast_clock_does_not_starve_playback(bag: Path, domain_id: int, ros_co
     arrival = np.array([when[d] for _, _, d in rec])
     planned = (np.array([ns for _, ns, _ in rec]) - rec[0][1]) / 1e9
     np.testing.assert_allclose(arrival - arrival[0], planned, atol=TOL_S)
-    assert 'skipped while messages were due' in err
+    assert 'skipped as late (the player was busy)' in err

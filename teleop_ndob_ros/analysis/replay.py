@@ -14,8 +14,14 @@ Two nodes:
   is then not replayed, so there is one time source), and ``--start-paused`` waits for
   :meth:`ReplayNode.resume`: on the command line, Enter on stdin or ``SIGUSR1``
   (``ros2 bag play`` resumes on Space or its ``~/resume`` service). QoS: the topic's
-  profile from :mod:`teleop_ndob_ros.topics` for the graph's topics, else reliable,
-  keep-last 100.
+  profile from :mod:`teleop_ndob_ros.topics` for the graph's topics, else reliable; a
+  reliable publisher keeps :data:`HISTORY_S` of messages at the played rate.
+
+  It loses nothing by default (``docs/bags.md``): it waits for every topic's subscribers
+  (``--wait-for-subscribers``), paces itself to their acknowledgements every half history
+  (``--wait-for-all-acked``, ``ros2 bag play``'s name), and reports what each subscriber
+  acknowledged (:meth:`ReplayNode.ack_report`). ``/clock`` ticks are published from the
+  player thread between messages, and skipped when late, so no clock rate starves playback.
 
 * :class:`LockstepReplayNode` is for a lockstep run whose master is a recording: it
   subscribes to ``/clock`` and, for every clock time ``T``, publishes the recorded
@@ -27,6 +33,10 @@ Two nodes:
 
 :func:`make_master_replay` builds the right one for the runner. Run without the console
 script as ``python -m teleop_ndob_ros.analysis.replay BAG ...``.
+
+One module past 400 lines because both players, their options and the command line share
+the bag reading, topic selection, QoS and the ``ros2 bag play`` semantics; splitting them
+would spread one contract over several files.
 """
 
 from __future__ import annotations
@@ -402,7 +412,8 @@ class ReplayNode(Node):
         self._from_ns = self.start_ns + int(round(self.options.start_offset_s * 1e9))
         self._head = _Playhead(self._from_ns, self.options.rate, paused=True)
         self._on_message = on_message
-        self._on_note = on_note if on_note is not None else self.get_logger().info  # type: ignore[no-untyped-call]
+        logger = self.get_logger()  # type: ignore[no-untyped-call]
+        self._on_note = on_note if on_note is not None else logger.info
         self.published: dict[str, int] = dict.fromkeys(self.replay_topics, 0)
         self._since_check: dict[str, int] = dict.fromkeys(self.replay_topics, 0)
         #: Wall seconds playback was held back waiting for acknowledgements.
@@ -627,6 +638,7 @@ class ReplayNode(Node):
                 if self.options.delay_s > 0 and not self._head.sleep(self.options.delay_s):
                     return
                 self._head.jump(self._from_ns)
+                self._next_tick = time.monotonic()
                 next_check = self._from_ns + check_ns
                 for msg in self._messages():
                     if not self._wait_for(msg.log_time_ns):
@@ -850,7 +862,7 @@ def run_replay_cli(args: argparse.Namespace) -> int:
                   file=sys.stderr, flush=True)
         if options.clock_hz > 0:
             print(f'replay: /clock: {player.clock_ticks} ticks at up to {options.clock_hz:g} Hz'
-                  f', {player.clock_skipped} skipped while messages were due',
+                  f', {player.clock_skipped} skipped as late (the player was busy)',
                   file=sys.stderr, flush=True)
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):

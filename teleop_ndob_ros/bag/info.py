@@ -15,6 +15,7 @@ directory first, so the original stays as it was if anything fails.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -116,8 +117,13 @@ def format_info(reader: BagReader) -> str:
         lines.append(pad + f'repair with: teleop-ndob reindex {base}')
     run = reader.run_record()
     if run:
-        items = sorted(run.items())
-        shown = [f'{k}: {v if len(v) <= 120 else v[:117] + "..."}' for k, v in items]
+        shown = []
+        for k, v in sorted(run.items()):
+            if '\n' in v.strip('\n'):  # params_yaml: the whole file, as a YAML block
+                shown.append(f'{k}: |')
+                shown.extend('  ' + line for line in v.strip('\n').splitlines())
+            else:
+                shown.append(f'{k}: {v.strip()}')
         lines.append('Run record:        ' + shown[0])
         lines.extend(pad + s for s in shown[1:])
     return '\n'.join(lines) + '\n'
@@ -177,6 +183,20 @@ def _old_custom_data(reader: BagReader) -> dict[str, str]:
                 continue
             return dict(meta.custom_data)
     return {}
+
+
+def _close_quietly(writer: BagWriter) -> None:
+    with contextlib.suppress(BagWriteError):  # the first failure is the one reported
+        writer.close()
+
+
+def _rebuild_failed(bag: Path, tmp: Path, exc: BagWriteError, size: int) -> BagWriteError:
+    """The writer's error about the temporary copy, said of the bag: the temporary
+    directory is gone, so its path and the advice to reindex it mean nothing to the user."""
+    detail = str(exc).split('. What was written')[0].replace(f'bag {tmp}: ', '')
+    return BagWriteError(f'{bag}: cannot write the rebuilt bag beside it ({detail}); the bag '
+                         f'is unchanged. reindex needs about {_format_size(size)} free in '
+                         f'{bag.parent}')
 
 
 def reindex(path: str | os.PathLike[str]) -> ReindexResult:
@@ -240,8 +260,12 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
                 writer.write(ids[msg_.topic], msg_.data, msg_.log_time_ns,
                              msg_.publish_time_ns, sequence=seq)
             writer.close()
+        except BagWriteError as exc:
+            _close_quietly(writer)
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise _rebuild_failed(bag, tmp, exc, reader.bag_size) from None
         except BaseException:
-            writer.close()
+            _close_quietly(writer)
             shutil.rmtree(tmp, ignore_errors=True)
             raise
         counts = writer.message_counts()

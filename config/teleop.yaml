@@ -32,6 +32,10 @@ master_sim:
     q0_rad: [0.0, 1.5707963267948966]
     qd0_rad_s: [0.0, 0.0]
     substeps: 1
+    start_from_slave: false      # run --slave external sets it: start where the robot is
+    home: false                  # run --home: move the slave home first
+    home_q_rad: [0.0, 1.5707963267948966]
+    home_speed_rad_s: 0.2
 
 slave_sim:
   ros__parameters:

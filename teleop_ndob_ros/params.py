@@ -71,13 +71,14 @@ class CommonParams:
 
     rate_hz: float = _f(1000.0, 'control and simulation rate (Hz)', range=(1.0, 20000.0))
     timing: str = _f('lockstep', 'lockstep: deterministic, /clock advances when the step '
-                     'command arrived; realtime: every node on its own timer',
-                     choices=TIMING_MODES)
+                     'command arrived; realtime: every node on its own timer, stamps from '
+                     'the ROS clock (system time)', choices=TIMING_MODES)
     joints: tuple[str, ...] = _f(('joint1', 'joint2'), 'slave joint names, in command order',
                                  size=2)
     master_joints: tuple[str, ...] = _f(('master_joint1', 'master_joint2'),
                                         'master joint names', size=2)
-    start_time_s: float = _f(1.0, 'sim time of sample 0 (s); > 0 so no stamp is ever zero',
+    start_time_s: float = _f(1.0, 'lockstep: sim time of sample 0 (s); > 0 so no stamp is '
+                             'ever zero (realtime: rig/start_time instead)',
                              range=(1e-3, 1e6))
     duration_s: float = _f(60.0, 'run length (s)', range=(1e-3, 1e6))
     t_from_s: float = _f(10.0, 'metrics skip the transient before this time (s)',
@@ -99,6 +100,15 @@ class MasterSimParams:
     q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=2)
     qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=2)
     substeps: int = _f(1, 'RK4 steps per period', range=(1, 1000))
+    start_from_slave: bool = _f(False, 'take the initial state from the first '
+                                'slave/joint_states sample instead of q0/qd0 (set by run '
+                                '--slave external): the first command is then no jump')
+    home: bool = _f(False, 'before tele-operation, lead the slave from its first sample to '
+                    'home_q_rad at home_speed_rad_s, then start there at rest (run --home)')
+    home_q_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'the home pose (rad)', size=2,
+                                       range=(-10.0, 10.0))
+    home_speed_rad_s: float = _f(0.2, 'peak joint speed of the move home (rad/s)',
+                                 range=(1e-3, 10.0))
 
 
 @dataclass(frozen=True)

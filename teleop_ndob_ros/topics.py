@@ -34,6 +34,7 @@ class Topic:
     reliable: bool = True
     pub_depth: int = 100
     sub_depth: int = 1
+    latched: bool = False  # TRANSIENT_LOCAL: a late joiner gets the last sample
 
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -62,6 +63,11 @@ DISTURBANCE = Topic(
     'the injected d (N m) in effort, for evaluation only: NDOB and TTC never subscribe')
 CLOCK = Topic('/clock', CLOCK_TYPE, 'sim time, advanced one step at a time in lockstep',
               pub_depth=10, sub_depth=10)
+RIG_START = Topic(
+    'rig/start_time', 'builtin_interfaces/msg/Time',
+    'realtime: ROS time (system clock) of scenario t = 0 of the profiles; latched, published '
+    'once by the runner; an external driver needs it not', pub_depth=1, sub_depth=1,
+    latched=True)
 DIAGNOSTICS = Topic(
     'diagnostics', DIAGNOSTICS_TYPE,
     'per-node timing (period jitter, missed deadlines, input age) and rejected-input counts',

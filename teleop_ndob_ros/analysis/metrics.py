@@ -7,10 +7,11 @@ deserialization), aligns them by header stamp, and returns
 ``simulate --json`` for the run's own parameters, bounds and ``within_bounds`` included.
 
 Alignment: the sample index of a message is ``k = (stamp - start_ns) / period_ns`` with
-``start_ns = start_time_s`` and the period of the recorded ``rate_hz``; samples present on
-all four topics are used, at scenario time ``t_k = k period`` (the times the offline simulator
-uses, bit for bit). Joints are matched by name: ``rig.common.joints`` for the slave side,
-``master_joints`` for the master, whatever order a message lists them in.
+``start_ns = start_time_s`` (a realtime run: the recorded ``rig/start_time``) and the period
+of the recorded ``rate_hz``; samples present on all four topics are used, at scenario time
+``t_k = k period`` (the times the offline simulator uses, bit for bit). Joints are matched
+by name: ``rig.common.joints`` for the slave side, ``master_joints`` for the master,
+whatever order a message lists them in.
 
 Parameters come from the bag's run record (``params_yaml``, written by
 :mod:`.record` and by the graph runner). The bounds (19) and (36) are computed for the recorded
@@ -141,6 +142,16 @@ def _sample_index(stamp: np.ndarray, start: int, period: int, *, topic: str,
     return k
 
 
+def recorded_start_ns(reader: BagReader, rig: RigParams) -> int:
+    """Sample 0's stamp (ns): ``start_time_s`` in lockstep; in realtime the ROS time the
+    run recorded on ``rig/start_time`` (stamps are the nodes' ROS clocks)."""
+    if rig.common.timing == 'realtime' and ('/' + tp.RIG_START.name) in reader.topics:
+        for m in reader.messages(['/' + tp.RIG_START.name]):
+            t = reader.deserialize(m)
+            return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+    return start_ns(rig)
+
+
 def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
     """Read the metric topics and align them by header stamp (see the module docstring).
 
@@ -167,7 +178,7 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
         if len(series[topic.name].stamp_ns) == 0:
             raise AnalysisError(f'{path}: topic {topic.name} has no messages')
     rig = info.rig
-    start = start_ns(rig)
+    start = recorded_start_ns(reader, rig)
     if info.foreign:
         rig, start, more = _infer_timing(rig, series[tp.SLAVE_STATE.name])
         info.rig = rig

@@ -18,12 +18,17 @@ with the input ``u(t) = u₀(q, q̇) - L τ``. Over one sample period ``h`` the 
     Φ = e^{-L h},  Γ = ∫₀^h e^{-L s} ds
 
 The linear part is exact (stable for every Hurwitz ``-L`` and every ``h``); the input term is
-second-order accurate. ``d̂_{k+1} = δ_{k+1} + p(q_{k+1}, q̇_{k+1})`` uses the newest sample,
+second-order accurate. ``h`` is the true stamp difference of the two samples: a fixed period
+in lockstep and offline (one cached ``expm``), any value for a real driver's jittery stream
+(``variable_h``: the same ``(Φ, Γ)`` from the eigen-decomposition of L, see
+:func:`discretize_spectral`). ``d̂_{k+1} = δ_{k+1} + p(q_{k+1}, q̇_{k+1})`` uses the newest sample,
 so the estimate adds no delay.
 """
 
 from __future__ import annotations
 
+import cmath
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -63,6 +68,58 @@ def discretize(L: FloatArray, h_s: float) -> tuple[FloatArray, FloatArray]:
     return E[..., :n, :n], E[..., :n, n:]
 
 
+def spectral_form(L: FloatArray) -> tuple[Any, Any, Any] | None:
+    """``(λ, V, V⁻¹)`` with ``L = V diag(λ) V⁻¹``, or None when L is batched or not safely
+    diagonalisable (``cond(V) > 1e8``): :func:`discretize` is then the way."""
+    if L.ndim != 2:
+        return None
+    lam, V = np.linalg.eig(L)
+    if not np.isfinite(lam).all() or np.linalg.cond(V) > 1e8:
+        return None
+    return lam, V, np.linalg.inv(V)
+
+
+def discretize_spectral(spectral: tuple[Any, Any, Any], h_s: float
+                        ) -> tuple[FloatArray, FloatArray]:
+    """:func:`discretize` for a diagonalisable L from its :func:`spectral_form`, exactly
+    (to rounding): ``Φ = V diag(e^{-λh}) V⁻¹``, ``Γ = V diag((1 - e^{-λh}) / λ) V⁻¹``
+    (``λ ≠ 0``: ``-L`` is Hurwitz). n exponentials and two n x n products, no ``expm``."""
+    lam, V, Vinv = spectral
+    e = np.exp(-lam * h_s)
+    g = -np.expm1(-lam * h_s) / lam
+    return (V * e) @ Vinv, (V * g) @ Vinv
+
+
+def _one_minus_exp_over(lam: complex, h_s: float) -> complex:
+    # (1 - e^{-λh}) / λ without the cancellation of 1 - e^{-x} for small x:
+    # e^{-a-ib} - 1 = expm1(-a) cos b - 2 sin²(b/2) - i e^{-a} sin b
+    a, b = lam.real * h_s, lam.imag * h_s
+    em1 = complex(math.expm1(-a) * math.cos(b) - 2.0 * math.sin(b / 2.0) ** 2,
+                  -math.exp(-a) * math.sin(b))
+    return -em1 / lam
+
+
+class _SpectralDisc:
+    """(Φ, Γ) in component form for any h from ``L = Σ_k λ_k W_k`` (``W_k = v_k w_kᵀ``, the
+    eigenprojectors): plain Python complex arithmetic, about 2n³ multiply-adds."""
+
+    def __init__(self, spectral: tuple[Any, Any, Any]) -> None:
+        lam, V, Vinv = spectral
+        self.n = n = len(lam)
+        self.lam = [complex(x) for x in lam]
+        self.W = [[[complex(V[i, k] * Vinv[k, j]) for j in range(n)] for i in range(n)]
+                  for k in range(n)]
+
+    def __call__(self, h_s: float) -> tuple[Mat, Mat]:
+        n, W = self.n, self.W
+        e = [cmath.exp(-x * h_s) for x in self.lam]
+        g = [_one_minus_exp_over(x, h_s) for x in self.lam]
+        K = range(n)
+        Phi = tuple(tuple(sum([W[k][i][j] * e[k] for k in K]).real for j in K) for i in K)
+        Gam = tuple(tuple(sum([W[k][i][j] * g[k] for k in K]).real for j in K) for i in K)
+        return Phi, Gam
+
+
 class NonlinearDisturbanceObserver:
     """NDOB (10)-(15) for any n-joint :class:`~teleop_ndob_ros.core.robot.RobotModel`.
 
@@ -73,13 +130,18 @@ class NonlinearDisturbanceObserver:
     :param L: gain, ``(n, n)`` or ``(..., n, n)`` for a batch; ``-L`` must be Hurwitz.
     :param r: the free function ``r(q)`` of (13), ``(..., n) -> (..., n)``; default 0.
     :param r_jacobian: ``∂r/∂q``, ``(..., n) -> (..., n, n)``; required with ``r``.
+    :param variable_h: the sample period varies (a realtime stream's true stamp
+        differences): each new ``h`` is discretised by :func:`discretize_spectral` instead of
+        an ``expm`` (falls back to ``expm`` for a defective L).
     """
 
     def __init__(self, model: RobotModel, L: object, *,
                  r: Callable[[FloatArray], FloatArray] | None = None,
-                 r_jacobian: Callable[[FloatArray], FloatArray] | None = None) -> None:
+                 r_jacobian: Callable[[FloatArray], FloatArray] | None = None,
+                 variable_h: bool = False) -> None:
         if (r is None) != (r_jacobian is None):
             raise CoreError('r and r_jacobian go together: give both or neither')
+        self.variable_h = variable_h
         self.model = model
         self.n = model.n
         self._r = r
@@ -105,6 +167,8 @@ class NonlinearDisturbanceObserver:
         # (Φ, Γ) per period: a realtime graph that skips samples sees h = 1, 2, 3 … periods,
         # and one expm per update would cost more than the rest of the observer.
         self._disc: dict[float, tuple[Mat, Mat]] = {}
+        spectral = spectral_form(self._L) if self.variable_h else None
+        self._spectral = None if spectral is None else _SpectralDisc(spectral)
 
     @property
     def delta(self) -> FloatArray | None:
@@ -193,8 +257,11 @@ class NonlinearDisturbanceObserver:
         if disc is None:
             if len(self._disc) >= _DISC_CACHE_SIZE:
                 self._disc.clear()
-            Phi, Gamma = discretize(self._L, h_s)
-            disc = self._disc[h_s] = (split_mat(Phi), split_mat(Gamma))
+            if self._spectral is not None:
+                disc = self._disc[h_s] = self._spectral(h_s)
+            else:
+                Phi, Gamma = discretize(self._L, h_s)
+                disc = self._disc[h_s] = (split_mat(Phi), split_mat(Gamma))
         Phi_c, Gamma_c = disc
         u0, p = self._drift_and_p(q, qd)
         u = sub_c(tuple([0.5 * (a + b) for a, b in zip(self._u0_prev, u0)]),

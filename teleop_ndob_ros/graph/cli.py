@@ -25,6 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--slave', choices=SLAVES, default='sim',
                    help='sim: slave_sim; external: a ros2_control driver on the same domain '
                    'publishing slave/joint_states and taking slave/effort_controller/commands')
+    p.add_argument('--home', action='store_true',
+                   help='before tele-operation, lead the slave from where it is to '
+                   'master_sim.home_q_rad at master_sim.home_speed_rad_s (peak), then start '
+                   'there at rest')
     p.add_argument('--master', default='sim', metavar='sim|replay:BAG',
                    help='sim: human_force + master_sim; replay:BAG: the master topics of a bag')
     p.add_argument('--single-process', action='store_true',
@@ -67,7 +71,7 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             domain_id=args.domain_id, record_dir=args.record, overwrite=args.overwrite,
             executor=args.executor, step_timeout_s=args.step_timeout,
             graph_timeout_s=args.graph_timeout, allow_restart=args.allow_restart,
-            t_from_s=args.t_from, quiet=args.quiet,
+            t_from_s=args.t_from, quiet=args.quiet, home=args.home,
             argv=argv if argv is not None else ['teleop-ndob', *sys.argv[1:]])
     except RunError as exc:
         raise CliError(str(exc)) from None

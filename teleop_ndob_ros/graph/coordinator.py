@@ -9,10 +9,11 @@ step has taken longer than the step timeout; :func:`blame` then names the node t
 answer from per-topic message counts in data-flow order (the first topic whose count did not
 reach ``k + 1`` names its publisher).
 
-**Realtime.** The first ``/clock`` message is the nodes' go signal (each starts its own
-timer at ``rate_hz``); afterwards ``/clock`` goes on at a low rate (:data:`REALTIME_CLOCK_HZ`)
-with wall-based sim time ``start_time_ns + (now - go)``, so a node restarted mid-run also
-gets its go signal. The run lasts ``duration_s`` of wall time.
+**Realtime.** No ``/clock``: every node lives on its ROS clock (system time), as a real
+driver does. The coordinator publishes the ROS time of scenario t = 0 once, on the latched
+``rig/start_time`` (TRANSIENT_LOCAL, so a node restarted mid-run gets it too); the rig's
+nodes start their timers on it. An external driver needs none of it. The run lasts
+``duration_s`` of wall time.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.task import Future
@@ -34,8 +36,6 @@ from ..nodes.qos import pub_qos, sub_qos
 from ..params import RigParams
 
 NS = 1_000_000_000
-#: realtime: ``/clock`` rate after the go signal (Hz).
-REALTIME_CLOCK_HZ = 10.0
 #: lockstep back-pressure: the recorder may be at most this many steps behind (its reader
 #: queues hold 1000 messages per topic, one per step).
 MAX_LAG_STEPS = 400
@@ -119,8 +119,14 @@ class CoordinatorNode(Node):
         self.started_at: float | None = None    # monotonic time of the first /clock
         self.finished_at: float | None = None
         self.last_progress: float | None = None  # monotonic time of the last step
+        #: realtime: ROS time (ns) of scenario t = 0, once started
+        self.start_ros_ns: int | None = None
         self._msg = Clock()
-        self._pub = self.create_publisher(Clock, topics.CLOCK.name, pub_qos(topics.CLOCK))
+        if self.lockstep:
+            self._pub = self.create_publisher(Clock, topics.CLOCK.name, pub_qos(topics.CLOCK))
+        else:
+            self._pub = self.create_publisher(Time, topics.RIG_START.name,
+                                              pub_qos(topics.RIG_START))
         self.command_sub = self.create_subscription(
             Float64MultiArray, topics.SLAVE_COMMAND.name, self._on_command, _counting_qos(),
             raw=True)
@@ -146,16 +152,22 @@ class CoordinatorNode(Node):
     # -- API for the runner ----------------------------------------------------------------
     @property
     def clock_publisher(self) -> Any:
+        """The publisher every rig node subscribes: ``/clock`` (lockstep) or
+        ``rig/start_time`` (realtime)."""
         return self._pub
 
     def start(self) -> None:
-        """Publish the first ``/clock`` (sample 0 / the go signal)."""
+        """Lockstep: publish ``/clock`` sample 0. Realtime: publish the start time."""
         now = time.monotonic()
         self.started_at = self.last_progress = now
-        self._publish(self.start_ns)
+        if self.lockstep:
+            self._publish(self.start_ns)
+        else:
+            self.start_ros_ns = self.get_clock().now().nanoseconds
+            msg = Time()
+            msg.sec, msg.nanosec = divmod(self.start_ros_ns, NS)
+            self._pub.publish(msg)
         self.k = 0
-        if not self.lockstep:
-            self._timer = self.create_timer(1.0 / REALTIME_CLOCK_HZ, self._on_timer)
 
     def sim_elapsed_s(self, now: float | None = None) -> float:
         """Sim time since sample 0 (s)."""
@@ -238,13 +250,6 @@ class CoordinatorNode(Node):
             self.paused_s += time.monotonic() - self._paused_at
             self._paused_at = None
         self._advance()
-
-    def _on_timer(self) -> None:
-        if self.done or self.started_at is None:
-            return
-        elapsed_ns = int((time.monotonic() - self.started_at) * NS)
-        self._publish(self.start_ns + elapsed_ns)
-
 
 def _counting_qos(topic: topics.Topic = topics.SLAVE_COMMAND) -> QoSProfile:
     """A counting subscription sees every message: a deep reader history (the topic's

@@ -298,8 +298,8 @@ def requirements(rig: RigParams, *, slave: str, master: str, nodes: Sequence[str
     if rig.ttc.use_observer:
         add('ttc', 'sub', t.DISTURBANCE_ESTIMATE)
     add('ttc', 'pub', t.SLAVE_COMMAND)
-    for n in nodes:  # every rig node takes /clock (lockstep trigger, realtime go signal)
-        add(n, 'sub', t.CLOCK)
+    for n in nodes:  # every rig node takes /clock (lockstep) or the start time (realtime)
+        add(n, 'sub', t.CLOCK if rig.common.timing == 'lockstep' else t.RIG_START)
     return req
 
 
@@ -334,11 +334,11 @@ class GraphCheck:
             elif node not in names:
                 out.append(f'{node} has not {"advertised" if kind == "pub" else "subscribed"} '
                            f'{topic}')
-        clock = self.coord.resolve_topic_name(topics.CLOCK.name)
+        clock = self.coord.clock_publisher.topic_name  # /clock, or realtime's start time
         want = len(self._names('sub', clock))
         got = self.coord.clock_publisher.get_subscription_count()
         if got < want:
-            out.append(f"the coordinator's /clock publisher is matched with {got} of {want} "
+            out.append(f"the coordinator's {clock} publisher is matched with {got} of {want} "
                        'subscriptions')
         for sub, topic in ((self.coord.command_sub, topics.SLAVE_COMMAND),
                            (self.coord.estimate_sub, topics.DISTURBANCE_ESTIMATE)):
@@ -377,8 +377,8 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
       tick);
     * ``period_p99_us`` / ``jitter_p99_us``: p99 of the interval between slave samples as
       received by the recorder, and of its deviation from the period;
-    * ``missed_deadlines`` / ``missed_pct``: sample periods with no slave sample (gaps in the
-      stamps, which sit on the ``start + k period`` grid);
+    * ``missed_deadlines`` / ``missed_pct``: sample periods with no slave sample (an interval
+      of m periods between two stamps, rounded, misses m - 1);
     * ``latency_p50_us`` / ``latency_p99_us``: state -> command latency: for each command,
       the time since the newest slave sample arrived (both as received by the recorder; the
       path runs through NDOB and TTC, each on its own timer);
@@ -403,11 +403,11 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
         iv = np.diff(t)
         out['period_p99_us'] = float(np.percentile(iv, 99) / 1e3)
         out['jitter_p99_us'] = float(np.percentile(np.abs(iv - period_ns), 99) / 1e3)
-        ks = (state.stamp_ns - state.stamp_ns[0]) // period_ns
-        gaps = np.diff(ks) - 1
+        gaps = (np.diff(state.stamp_ns) + period_ns // 2) // period_ns - 1
         missed = int(gaps[gaps > 0].sum())
         out['missed_deadlines'] = missed
-        out['missed_pct'] = float(100.0 * missed / max(1, int(ks[-1])))
+        periods = (int(state.stamp_ns[-1] - state.stamp_ns[0]) + period_ns // 2) // period_ns
+        out['missed_pct'] = float(100.0 * missed / max(1, periods))
     else:
         out.update(achieved_hz=None, period_p99_us=None, jitter_p99_us=None,
                    missed_deadlines=None, missed_pct=None)
@@ -548,7 +548,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
               overwrite: bool = False, executor: str = 'events',
               step_timeout_s: float = STEP_TIMEOUT_S, graph_timeout_s: float = GRAPH_TIMEOUT_S,
               allow_restart: bool = False, t_from_s: float | None = None, quiet: bool = False,
-              argv: Sequence[str] | None = None,
+              argv: Sequence[str] | None = None, home: bool = False,
               on_started: Callable[[dict[str, Any]], None] | None = None,
               on_poll: Callable[[CoordinatorNode], None] | None = None) -> RunResult:
     """Run the graph once; see the module docstring.
@@ -569,6 +569,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     :param graph_timeout_s: wait this long for the graph to come up.
     :param allow_restart: a node process that exits is reported, not fatal (it can be
         restarted by hand on the same domain with the same params file).
+    :param home: move the slave to ``master_sim.home_q_rad`` first (:func:`master_start`).
     :param on_started: called once stepping starts with ``{'domain_id', 'params_file',
         'pids': {node: pid}}`` (tests).
     :param on_poll: called every :data:`POLL_S` while stepping (tests, benchmarks).
@@ -606,6 +607,10 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     if not step_timeout_s > 0:
         raise RunError(f'--step-timeout {step_timeout_s}: expected a positive number of s')
     master_kind, master_bag = parse_master(master)
+    if home and master_kind != 'sim':
+        raise RunError('--home: needs the simulated master (--master sim), which leads the '
+                       'slave home')
+    rig = master_start(rig, slave=slave, home=home)
     if master_bag is not None and not Path(master_bag).exists():
         raise RunError(f'--master replay:{master_bag}: no such bag')
     if record_dir is not None and Path(record_dir).exists() and not overwrite:
@@ -633,7 +638,8 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
                             timing=timing, mode='graph', delay_steps=0,
                             source='teleop-ndob run')
         record.update({'layout': 'single_process' if single_process else 'multi_process',
-                       'slave': slave, 'master': master, 'executor': executor,
+                       'slave': slave, 'home': str(home).lower(), 'master': master,
+                       'executor': executor,
                        'package_version': __version__})
         _run(rig, result, progress, nodes=nodes, master_bag=master_bag, tmp=tmp,
              params_file=params_file, bag=bag, overwrite=overwrite, record=record,
@@ -651,6 +657,18 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
 
             release(domain_id)
     return result
+
+
+def master_start(rig: RigParams, *, slave: str, home: bool) -> RigParams:
+    """The master's start for the run: with an external slave it starts where the robot is
+    (``master_sim.start_from_slave``: the first command is no jump); with ``home`` it first
+    leads the slave to ``home_q_rad`` at bounded speed (``master_sim.home``)."""
+    import dataclasses
+
+    m = rig.master_sim
+    new = dataclasses.replace(m, start_from_slave=m.start_from_slave or slave == 'external',
+                              home=m.home or home)
+    return rig if new == m else dataclasses.replace(rig, master_sim=new)
 
 
 def _analyse(result: RunResult, bag: Path, rig: RigParams, t_from_s: float | None) -> None:
@@ -694,8 +712,14 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
     cpu0: dict[str, float] = {}
     with _Signals() as sigs:
         try:
+            recorded_topics = graph_topics()
+            if not lockstep:  # the run's t = 0, for the metrics
+                from ..nodes.recorder import RecordedTopic
+
+                recorded_topics += (RecordedTopic(topics.RIG_START.name,
+                                                  topics.RIG_START.type_name, True, 1),)
             recorder = RecorderNode(
-                RecorderConfig(out_dir=str(bag), topics=graph_topics(), overwrite=overwrite,
+                RecorderConfig(out_dir=str(bag), topics=recorded_topics, overwrite=overwrite,
                                clock='sim' if lockstep else 'ros'),
                 run_record=record, context=ctx)
             ex.add_node(recorder)

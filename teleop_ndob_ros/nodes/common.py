@@ -8,9 +8,17 @@
   ``start_time_ns + k period_ns``; physics never reads the wall clock.
 * **lockstep**: the coordinator's ``/clock`` (stamp of sample k) is the only trigger;
   :meth:`RigNode.on_clock_step` runs for each new k, data callbacks do the rest.
-* **realtime**: the first ``/clock`` message is the go signal: a steady-clock timer at
-  ``rate_hz`` starts, and tick ``k = floor((now - go) / period)`` calls
-  :meth:`RigNode.on_tick`; a late tick skips the samples it missed (and counts them).
+* **realtime**: the ROS clock (system time, no ``use_sim_time``), as a ros2_control driver
+  and its ``joint_state_broadcaster`` use. Every stamp a node writes is its clock's ``now``.
+  ``/clock`` is lockstep's alone: realtime needs no go signal. The rig's own nodes agree on
+  scenario t = 0 of the profiles (human force, disturbance) through the latched
+  ``rig/start_time`` (``builtin_interfaces/Time``, TRANSIENT_LOCAL, published once by the
+  runner), so a node started mid-run learns it at once. From then a steady-clock timer at
+  ``rate_hz`` calls :meth:`RigNode.on_tick` with the ROS time ``now`` and the previous
+  tick's; a late tick covers the true elapsed time (and counts the periods it missed).
+  Input stamps are checked against the node's own clock: finite, strictly increasing per
+  topic, at most :data:`FUTURE_TOLERANCE_S` ahead of ``now``; any rate, phase, jitter or
+  late start is accepted.
 * **safety**: every callback is wrapped: a :class:`~.convert.BadInputError` is dropped, counted
   as ``rejected.<topic>.<reason>`` and warned about (throttled per topic and reason); a
   :class:`~teleop_ndob_ros.core.errors.DivergenceError` is fatal (:meth:`RigNode.fatal`);
@@ -32,6 +40,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import rclpy
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -56,13 +65,13 @@ from ..params import CommonParams, FieldSpec, ParamError, flat_fields, from_flat
 from .convert import BadInputError, StampCheck, clock_ns_from_cdr
 from .qos import pub_qos, sub_qos
 
-#: stamps further than this beyond the node's latest known sim time are rejected (s); at
-#: least two periods, since in lockstep a slave sample k+1 can arrive before /clock k+1.
+#: stamps further than this beyond the node's time are rejected (s): in lockstep the latest
+#: /clock (at least two periods, since a slave sample k+1 can arrive before /clock k+1); in
+#: realtime the receiver's ROS clock (a driver on another host: clocks synchronised to
+#: better than this, e.g. chrony).
 FUTURE_TOLERANCE_S = 0.05
 #: a warning for the same (topic, reason) is logged at most this often (s).
 WARN_THROTTLE_S = 1.0
-#: realtime: the largest forward correction of a node's time base by one /clock (ns).
-MAX_TIME_BASE_SHIFT_NS = 1_000_000_000
 #: realtime diagnostics period (s).
 DIAGNOSTICS_PERIOD_S = 0.5
 _NS = 1_000_000_000
@@ -156,16 +165,18 @@ class TimingStats:
         self.skipped_samples = 0
         self._last_ns: int | None = None
 
-    def tick(self, now_ns: int, skipped: int = 0) -> None:
-        """One tick (realtime) or step (lockstep) at wall time ``now_ns``; ``skipped`` sample
-        periods were missed before it (a tick later than one period)."""
+    def tick(self, now_ns: int, *, realtime: bool = False) -> None:
+        """One tick (realtime) or step (lockstep) at steady time ``now_ns``. In realtime an
+        interval of ``m`` periods (rounded) after the previous tick missed ``m - 1``."""
         self.ticks += 1
-        if skipped > 0:
-            self.missed_deadlines += 1
-            self.skipped_samples += skipped
         if self._last_ns is not None:
-            self._intervals[self._ni % self._intervals.size] = now_ns - self._last_ns
+            iv = now_ns - self._last_ns
+            self._intervals[self._ni % self._intervals.size] = iv
             self._ni += 1
+            skipped = (iv + self.period_ns // 2) // self.period_ns - 1
+            if realtime and skipped > 0:
+                self.missed_deadlines += 1
+                self.skipped_samples += skipped
         self._last_ns = now_ns
 
     def age(self, age_ns: int) -> None:
@@ -197,7 +208,8 @@ class TimingStats:
 # -- the base node ---------------------------------------------------------------------------
 class RigNode(Node):
     """Base class: declares :class:`~teleop_ndob_ros.params.CommonParams` and the node's own
-    dataclass, subscribes ``/clock``, runs the realtime timer and publishes diagnostics.
+    dataclass, subscribes ``/clock`` (lockstep) or ``rig/start_time`` (realtime), runs the
+    realtime timer and publishes diagnostics.
 
     In-process users (the runner) watch :attr:`fatal_error` (None while healthy) or
     :attr:`fatal_future` (done with the message when the node stopped on a fatal error), or
@@ -206,6 +218,8 @@ class RigNode(Node):
 
     node_name: ClassVar[str] = ''
     params_type: ClassVar[type] = object
+    #: realtime: run the steady timer (False: an event-driven node, no ticks)
+    uses_timer: ClassVar[bool] = True
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(self.node_name, **kwargs)
@@ -227,10 +241,9 @@ class RigNode(Node):
         self._warned: dict[tuple[str, str], tuple[float, int]] = {}
         self._clock_check = StampCheck('clock')
         self.clock_k: int | None = None  # lockstep: the latest /clock sample
-        self.tick_k: int | None = None   # realtime: the latest tick's sample
-        self._go_ns: int | None = None
-        self._timer_t0_ns: int | None = None
-        self._timer_k0 = 0
+        #: realtime: ROS time (ns) of scenario t = 0, from rig/start_time; None before it
+        self.start_ros_ns: int | None = None
+        self.tick_ns: int | None = None  # realtime: ROS time of the latest tick
         self._timer: Any = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name,
@@ -241,9 +254,14 @@ class RigNode(Node):
             self._diag_timer = self.create_timer(
                 DIAGNOSTICS_PERIOD_S, self.guarded('diagnostics', self.publish_diagnostics),
                 clock=self._steady)
-        self.create_subscription(ClockMsg, topics.CLOCK.name,
-                                 self.guarded(topics.CLOCK.name, self._on_clock),
-                                 sub_qos(topics.CLOCK), raw=True)
+        if self.lockstep:
+            self.create_subscription(ClockMsg, topics.CLOCK.name,
+                                     self.guarded(topics.CLOCK.name, self._on_clock),
+                                     sub_qos(topics.CLOCK), raw=True)
+        else:
+            self.create_subscription(TimeMsg, topics.RIG_START.name,
+                                     self.guarded(topics.RIG_START.name, self._on_start),
+                                     sub_qos(topics.RIG_START), raw=True)
         if self._live_specs:
             self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -269,18 +287,28 @@ class RigNode(Node):
                            f'got {stamp_ns / _NS:.9f} s')
         return k
 
+    def t_at(self, stamp_ns: int) -> float:
+        """Realtime: the scenario time (s) of a ROS time, 0 at ``rig/start_time``."""
+        return (stamp_ns - (self.start_ros_ns or 0)) / 1e9
+
+    def t_of_stamp(self, stamp_ns: int) -> float:
+        """The scenario time (s) of a message stamp, for messages: lockstep
+        ``(stamp - start_time) / 1e9``, realtime :meth:`t_at`."""
+        if self.lockstep:
+            return (stamp_ns - self.start_ns) / 1e9
+        return self.t_at(stamp_ns)
+
+    def ros_now_ns(self) -> int:
+        """The node clock's ``now`` (ns): system time in realtime."""
+        return self.get_clock().now().nanoseconds
+
     @property
     def sim_now_ns(self) -> int:
-        """The node's latest known sim time (ns): the latest /clock sample in lockstep; in
-        realtime the sample the steady clock is in now (not the last tick processed, which
-        lags when the executor is busy); sample 0 before either."""
+        """The node's time (ns): the latest /clock sample in lockstep (sample 0 before
+        one); the node's ROS clock in realtime."""
         if self.lockstep:
-            k = self.clock_k
-        elif self._go_ns is not None:
-            k = (time.monotonic_ns() - self._go_ns) // self.period_ns
-        else:
-            k = None
-        return self.stamp_of(0 if k is None else k)
+            return self.stamp_of(0 if self.clock_k is None else self.clock_k)
+        return self.ros_now_ns()
 
     def check_stamp(self, check: StampCheck, stamp_ns: int) -> None:
         """Apply the stamp rules of :class:`~.convert.StampCheck` against sim now."""
@@ -348,79 +376,54 @@ class RigNode(Node):
             raise DivergenceError(f'{self.get_name()}: {self.fatal_error}')
 
     # -- triggering ----------------------------------------------------------------------
-    def _on_clock(self, data: bytes) -> None:
+    def _on_clock(self, data: bytes) -> None:  # lockstep only
         stamp = clock_ns_from_cdr(data)
-        if self.lockstep:
-            self.check_stamp_clock(stamp)
-            k = self.k_of(stamp, 'clock')
-            self._clock_check.accept(stamp)
-            self.clock_k = k
-            self.on_clock_step(k)
-            if k > 0 and k % self._diag_every_k == 0:
-                self.publish_diagnostics()
-        else:
-            self._realtime_clock(stamp)
+        self.check_stamp_clock(stamp)
+        k = self.k_of(stamp, 'clock')
+        self._clock_check.accept(stamp)
+        self.clock_k = k
+        self.on_clock_step(k)
+        if k > 0 and k % self._diag_every_k == 0:
+            self.publish_diagnostics()
 
     def check_stamp_clock(self, stamp: int) -> None:
         self._clock_check.check(stamp, None, 0)
 
-    def _realtime_clock(self, clock_ns: int) -> None:
-        # Realtime /clock carries the graph's sim time when it was sent. The first message is
-        # the go signal and sets the time base (sample 0 at the start of a run, later for a
-        # node started mid-run). A message can only arrive late, never early (it may have
-        # waited in the queue while the node started), so each later one may move the base
-        # earlier, never later: the node converges on the graph's clock.
-        now = time.monotonic_ns()
-        go = now - max(0, clock_ns - self.start_ns)
-        if self._go_ns is None:
-            self._start_realtime(go, now)
-        elif go < self._go_ns - self.period_ns:
-            shift = self._go_ns - go
-            if shift > MAX_TIME_BASE_SHIFT_NS:
-                raise BadInputError('clock', 'stamp_future',
-                                    f'clock: {shift / 1e9:.3f} s ahead of the sim time of '
-                                    f'this node (more than {MAX_TIME_BASE_SHIFT_NS / 1e9:g} s)')
-            self._go_ns = go
-            if self._timer_t0_ns is not None:
-                self._timer_k0 = (self._timer_t0_ns - go) // self.period_ns
-            self.count('time_base_corrections')
-
-    def _start_realtime(self, go_ns: int, now: int) -> None:
-        self._go_ns = go_ns
-        self._timer = self.create_timer(self.h_s, self.guarded('timer', self._on_timer),
-                                        clock=self._steady)
-        # The timer fires at now + j period, at an arbitrary phase within the sample grid.
-        # Firing j belongs to sample k0 + j: counting firings (rounded) rather than taking
-        # floor((t - go) / period) tolerates +-half a period of jitter; with floor, a timer
-        # whose phase sits just before a sample boundary skipped a sample on every late
-        # wake-up (0.5 % of samples at 1 kHz).
-        self._timer_t0_ns = now
-        k0 = (now - self._go_ns) // self.period_ns
-        self._timer_k0 = k0
-        self.get_logger().info(f'realtime: go at {self.common.rate_hz:g} Hz from sample {k0} '
-                               f'(t = {self.t_of(k0):.3f} s)')
-        self._tick(k0, now)
+    def _on_start(self, data: bytes) -> None:
+        # Realtime: the latched start time of the run. A node started mid-run gets it at
+        # once (TRANSIENT_LOCAL); a second, different one (a new run on the same domain) is
+        # not believed: the profiles would jump.
+        start = clock_ns_from_cdr(data)
+        if self.start_ros_ns is not None:
+            if start != self.start_ros_ns:
+                raise BadInputError(topics.RIG_START.name, 'restart',
+                                    f'{topics.RIG_START.name}: already started at '
+                                    f'{self.start_ros_ns / _NS:.9f} s, got {start / _NS:.9f} s')
+            return
+        self.start_ros_ns = start
+        now = self.ros_now_ns()
+        self.get_logger().info(f'realtime: {self.common.rate_hz:g} Hz on the ROS clock, '
+                               f'scenario t = {self.t_at(now):.3f} s now')
+        if self.uses_timer:
+            self._timer = self.create_timer(self.h_s, self.guarded('timer', self._on_timer),
+                                            clock=self._steady)
+            self._on_timer()
 
     def _on_timer(self) -> None:
-        now = time.monotonic_ns()
-        assert self._go_ns is not None and self._timer_t0_ns is not None
-        k = self._timer_k0 + (now - self._timer_t0_ns + self.period_ns // 2) // self.period_ns
-        if self.tick_k is not None and k <= self.tick_k:
-            return  # a tick within the same sample period: nothing new to do
-        self._tick(k, now)
-
-    def _tick(self, k: int, now_ns: int) -> None:
-        prev = self.tick_k
-        self.stats.tick(now_ns, 0 if prev is None else k - prev - 1)
-        self.tick_k = k
-        self.on_tick(k, prev, now_ns)
+        now = self.ros_now_ns()
+        prev = self.tick_ns
+        if prev is not None and now <= prev:
+            return  # the system clock stepped back (NTP): wait until it passes the last tick
+        self.stats.tick(time.monotonic_ns(), realtime=True)
+        self.tick_ns = now
+        self.on_tick(now, prev, time.monotonic_ns())
 
     def on_clock_step(self, k: int) -> None:
         """Lockstep: ``/clock`` reached sample ``k`` (each k once, increasing)."""
 
-    def on_tick(self, k: int, k_prev: int | None, now_ns: int) -> None:
-        """Realtime: the timer reached sample ``k`` (``k_prev`` the previous tick's, or None
-        on the first); ``now_ns`` is the steady wall time, for input ages only."""
+    def on_tick(self, stamp_ns: int, prev_ns: int | None, steady_ns: int) -> None:
+        """Realtime: a tick at ROS time ``stamp_ns`` (``prev_ns`` the previous tick's, or
+        None on the first); ``steady_ns`` is the steady clock, for input ages only."""
 
     def step_done(self) -> None:
         """Lockstep: record one processed step for the timing statistics."""
@@ -461,7 +464,10 @@ class RigNode(Node):
         st.hardware_id = 'teleop_ndob_ros'
         values = self.stats.summary(realtime=not self.lockstep)
         values['timing'] = self.common.timing
-        values['sim_time_s'] = f'{self.sim_now_ns / 1e9:.6f}'
+        if self.lockstep:
+            values['sim_time_s'] = f'{self.sim_now_ns / 1e9:.6f}'
+        elif self.start_ros_ns is not None:
+            values['scenario_time_s'] = f'{self.t_at(self.ros_now_ns()):.6f}'
         values.update(self.diagnostic_values())
         values.update({k: str(v) for k, v in sorted(self.counters.items())})
         values.update({k: str(v) for k, v in sorted(self.rejected.items())})

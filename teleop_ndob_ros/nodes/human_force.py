@@ -1,7 +1,8 @@
 """``human_force``: the operator's force ``F_H(t)`` at the master end-effector (eq. 45 by
 default), published as ``human/force`` = ``[Fx, Fy]`` (N).
 
-Lockstep: one message per ``/clock`` sample k, ``F(t_k)``. Realtime: one per tick.
+Lockstep: one message per ``/clock`` sample k, ``F(t_k)``. Realtime: one per tick, ``F(t)``
+with ``t`` the scenario time of the tick (0 at ``rig/start_time``).
 """
 
 from __future__ import annotations
@@ -37,20 +38,20 @@ class HumanForceNode(RigNode):
         self._out = Float64ArrayWriter(Float64MultiArray, 2)
         self.published = 0
 
-    def _publish(self, k: int) -> None:
-        f = np.asarray(self.profile.value(self.t_of(k)), dtype=float)
+    def _publish(self, t: float) -> None:
+        f = np.asarray(self.profile.value(t), dtype=float)
         if f.shape != (2,) or not np.isfinite(f).all():
             raise DivergenceError(f'human force profile gave {f.tolist()} at t = '
-                                  f'{self.t_of(k)} s: expected 2 finite values (N)')
+                                  f'{t} s: expected 2 finite values (N)')
         self._pub.publish(self._out.write(f))
         self.published += 1
 
     def on_clock_step(self, k: int) -> None:
-        self._publish(k)
+        self._publish(self.t_of(k))
         self.step_done()
 
-    def on_tick(self, k: int, k_prev: int | None, now_ns: int) -> None:
-        self._publish(k)
+    def on_tick(self, stamp_ns: int, prev_ns: int | None, steady_ns: int) -> None:
+        self._publish(max(0.0, self.t_at(stamp_ns)))
 
     def diagnostic_values(self) -> dict[str, str]:
         return {'published': str(self.published)}

@@ -6,8 +6,10 @@ applied over the last period, exactly what a real ros2_control driver reports.
 
 Lockstep: on each slave sample k, k = 0 -> ``reset(q, q̇)``, else ``update(q, q̇, effort, h)``
 with ``h`` from the stamp difference; ``ndob/disturbance_estimate`` (effort = ``d̂``, stamp =
-the slave stamp) follows at once. Realtime: each tick processes the newest sample if a new
-one arrived. Samples further apart than ``gap_timeout_s`` restart the observer from the
+the slave stamp) follows at once. Realtime: the same on every sample as it arrives, whatever
+the driver's rate, phase or jitter: ``h`` is the true stamp difference (each new ``h``
+discretised exactly from the eigen-decomposition of L, no ``expm``: ``variable_h``).
+Samples further apart than ``gap_timeout_s`` restart the observer from the
 current state with ``reset(q, q̇, d̂_last)``, so the estimate does not jump. ``L`` is live:
 an invalid value is rejected with the core's message; a valid one re-bases δ (no jump in d̂).
 An estimate that is non-finite or has a norm above ``max_estimate_Nm`` is fatal.
@@ -40,12 +42,14 @@ class NdobNode(RigNode):
 
     node_name = 'ndob'
     params_type = NdobParams
+    uses_timer = False  # realtime: event-driven, one update per slave sample
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(**kwargs)
         p = self.params
         try:
-            self.observer = NonlinearDisturbanceObserver(arm(p.nominal), matrix(p.L))
+            self.observer = NonlinearDisturbanceObserver(arm(p.nominal), matrix(p.L),
+                                                         variable_h=not self.lockstep)
         except CoreError as exc:
             raise ParamError(f'{self.get_name()}.L = {list(p.L)}: {exc}') from None
         self.gap_ns = int(round(p.gap_timeout_s * 1e9))
@@ -54,7 +58,6 @@ class NdobNode(RigNode):
         self.last_stamp_ns: int | None = None  # the sample the estimate belongs to
         self._q: np.ndarray | None = None
         self._qd: np.ndarray | None = None
-        self._pending: tuple[int, np.ndarray, np.ndarray, np.ndarray, int] | None = None
         self.resets = 0
         self._reader = JointStateReader(self.common.joints)
         self._stamps = StampCheck()
@@ -72,11 +75,12 @@ class NdobNode(RigNode):
         self.check_stamp(self._stamps, stamp)
         self._stamps.accept(stamp)
         assert q is not None and qd is not None and effort is not None
+        self._process(stamp, q, qd, effort)
         if self.lockstep:
-            self._process(stamp, q, qd, effort)
             self.step_done()
-        else:
-            self._pending = (stamp, q, qd, effort, time.monotonic_ns())
+        else:  # event-driven: the stream's intervals, the sample's age by this node's clock
+            self.stats.tick(time.monotonic_ns())
+            self.stats.age(max(0, self.ros_now_ns() - stamp))
 
     def _process(self, stamp: int, q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> None:
         obs = self.observer
@@ -96,21 +100,12 @@ class NdobNode(RigNode):
         if not sq <= self._max_sq:
             raise DivergenceError(
                 f'disturbance estimate {d_hat.tolist()} N m at t = '
-                f'{(stamp - self.start_ns) / 1e9:.6f} s is non-finite or beyond '
+                f'{self.t_of_stamp(stamp):.6f} s is non-finite or beyond '
                 f'max_estimate_Nm = {self.params.max_estimate_Nm}')
         self.d_hat = d_hat
         self.last_stamp_ns = stamp
         self._q, self._qd = q, qd
         self._pub.publish(self._out.write(stamp, effort=d_hat))
-
-    def on_tick(self, k: int, k_prev: int | None, now_ns: int) -> None:
-        pending = self._pending
-        if pending is None:
-            return
-        self._pending = None
-        stamp, q, qd, effort, arrival = pending
-        self.stats.age(now_ns - arrival)
-        self._process(stamp, q, qd, effort)
 
     def on_live_params(self, values: dict[str, Any]) -> None:
         if 'L' in values:

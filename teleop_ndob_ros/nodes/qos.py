@@ -4,7 +4,8 @@ Publishers keep ``pub_depth`` samples (the retransmit buffer of a RELIABLE write
 that falls behind for a moment loses nothing, and the depth adds no latency); control
 subscriptions keep ``sub_depth`` (1: a controller only ever wants the newest sample, so under
 overload latency stays bounded instead of a queue building up). Durability is VOLATILE: a
-late joiner must not act on an old state or command.
+late joiner must not act on an old state or command; only a ``latched`` topic (the realtime
+start time) is TRANSIENT_LOCAL, so a node started mid-run learns it.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ def qos_for(topic: Topic, *, subscriber: bool) -> QoSProfile:
         depth=topic.sub_depth if subscriber else topic.pub_depth,
         reliability=(ReliabilityPolicy.RELIABLE if topic.reliable
                      else ReliabilityPolicy.BEST_EFFORT),
-        durability=DurabilityPolicy.VOLATILE)
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if topic.latched
+                    else DurabilityPolicy.VOLATILE))
 
 
 def pub_qos(topic: Topic) -> QoSProfile:

@@ -11,9 +11,10 @@ Lockstep: on ``/clock`` k = 0 the initial state (effort 0) and ``d(t_0)`` are pu
 valid command ``τ_k`` (in the order of the ``joints`` parameter) is saturated to
 ``τ_applied``, the arm steps over ``[t_k, t_{k+1}]`` with it held (RK4), and, for
 ``k + 1 <= N``, state k+1 (effort = ``τ_applied``, stamp ``t_{k+1}``) and ``d(t_{k+1})`` are
-published. Realtime: each tick steps with the torque held since the previous tick, publishes
-the state, then picks the torque for the next period from the latest command (or the
-watchdog).
+published. Realtime: each tick steps over the true time since the previous tick (ROS
+clock) with the torque held since then, publishes the state stamped with the tick's ROS time
+(and ``d`` at its scenario time), then picks the torque for the next period from the latest
+command (or the watchdog).
 """
 
 from __future__ import annotations
@@ -63,6 +64,7 @@ class SlaveSimNode(RigNode):
         self._cmd_arrival_ns = 0
         self.watchdog_active = False
         self.commands_applied = 0
+        self.samples = 0  # realtime: states published
         self._state_pub = self.create_publisher(JointState, topics.SLAVE_STATE.name,
                                                 pub_qos(topics.SLAVE_STATE))
         self._dist_pub = self.create_publisher(JointState, topics.DISTURBANCE.name,
@@ -74,18 +76,20 @@ class SlaveSimNode(RigNode):
                                  sub_qos(topics.SLAVE_COMMAND), raw=True)
 
     def _publish(self, k: int, effort: np.ndarray) -> None:
+        self._publish_at(self.stamp_of(k), self.t_of(k), effort)
+        self.k = k
+
+    def _publish_at(self, stamp: int, t: float, effort: np.ndarray) -> None:
         x = self.arm.x
         if not math.isfinite(float(x @ x)):  # NaN/inf (or overflow) anywhere
-            raise DivergenceError(f'slave state went non-finite at t = {self.t_of(k):.6f} s: '
+            raise DivergenceError(f'slave state went non-finite at t = {t:.6f} s: '
                                   f'x = {x.tolist()}')
-        stamp = self.stamp_of(k)
-        d = self.disturbance.value(self.t_of(k))
+        d = self.disturbance.value(t)
         if not math.isfinite(float(d @ d)):
             raise DivergenceError(f'disturbance profile gave {d.tolist()} N m at t = '
-                                  f'{self.t_of(k):.6f} s: expected finite values')
+                                  f'{t:.6f} s: expected finite values')
         self._state_pub.publish(self._state_out.write(stamp, self.arm.q, self.arm.qd, effort))
         self._dist_pub.publish(self._dist_out.write(stamp, effort=d))
-        self.k = k
 
     # -- lockstep ------------------------------------------------------------------------
     def on_clock_step(self, k: int) -> None:
@@ -112,11 +116,17 @@ class SlaveSimNode(RigNode):
         self.step_done()
 
     # -- realtime ------------------------------------------------------------------------
-    def on_tick(self, k: int, k_prev: int | None, now_ns: int) -> None:
-        if k_prev is not None:
-            self.arm.step(self.t_of(k_prev), self.tau_held,
-                          ((k - k_prev) * self.period_ns) / 1e9)
-        self._publish(k, self.tau_held)
+    def on_tick(self, stamp_ns: int, prev_ns: int | None, now_ns: int) -> None:
+        if prev_ns is not None:
+            # the true elapsed time, in steps of about one period (a late tick is not one
+            # long RK4 step)
+            h_s = (stamp_ns - prev_ns) / 1e9
+            m = max(1, round(h_s / self.h_s))
+            t0 = self.t_at(prev_ns)
+            for i in range(m):
+                self.arm.step(t0 + i * h_s / m, self.tau_held, h_s / m)
+        self._publish_at(stamp_ns, self.t_at(stamp_ns), self.tau_held)
+        self.samples += 1
         fresh = self._cmd is not None and now_ns - self._cmd_arrival_ns <= self.timeout_ns
         if fresh:
             assert self._cmd is not None
@@ -138,7 +148,8 @@ class SlaveSimNode(RigNode):
         self.commands_applied += int(fresh)
 
     def diagnostic_values(self) -> dict[str, str]:
-        return {'sample': str(self.k), 'commands_applied': str(self.commands_applied),
+        return {'sample': str(self.k if self.lockstep else self.samples),
+                'commands_applied': str(self.commands_applied),
                 'watchdog_active': str(self.watchdog_active).lower()}
 
 

@@ -8,11 +8,16 @@ with ``use_observer``, ``ndob/disturbance_estimate``. It never subscribes to
 Lockstep: the command ``τ_k`` is computed once, as soon as master state, master acceleration
 (count-paired: the k-th acceleration message belongs to the k-th master state message),
 slave state and estimate all carry the same stamp ``t_k``. Without the observer it does not
-wait for an estimate (and does not subscribe to it). Realtime: each tick computes from the
-latest samples, and stops commanding (the slave's watchdog takes over) while the master or
-slave state, or the estimate, is older than ``state_timeout_s`` in sim time, logging and
-counting why; it resumes when fresh samples return. ``p1``/``p2`` are live. A slave state
-norm ``|[q, q̇]|`` above ``max_state_norm``, or a non-finite torque, is fatal.
+wait for an estimate (and does not subscribe to it). Realtime, event-driven at the slave's
+own rate: the command is computed for the newest slave sample as soon as it (without the
+observer) or its estimate (same stamp) arrives, with the master sample nearest to it in time
+(and the acceleration published with that master sample); the diagnostics name the pair
+(``pair_slave_stamp``, ``pair_master_stamp``, ``pair_offset_us``). It stops commanding (the
+slave's watchdog takes over) while the master or slave state, or the estimate, is older
+than ``state_timeout_s`` by this node's ROS clock (checked on every command and on a timer
+at ``rate_hz``), logging and counting why; it resumes when fresh samples return.
+``p1``/``p2`` are live. A slave state norm ``|[q, q̇]|`` above ``max_state_norm``, or a
+non-finite torque, is fatal.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -45,6 +51,10 @@ from .qos import pub_qos, sub_qos
 
 #: accelerations kept for count pairing (only the newest few can ever pair).
 _ACC_KEEP = 8
+#: realtime: master samples (and their accelerations) kept to pair the one nearest in time
+#: to a slave sample, and slave samples kept to meet their estimate.
+_RT_KEEP = 64
+_RT_SLAVE_KEEP = 16
 
 
 class _Sample:
@@ -87,6 +97,11 @@ class TtcNode(RigNode):
         self.slave: _Sample | None = None
         self.estimate: _Sample | None = None
         self._acc: dict[int, np.ndarray] = {}
+        self._acc_keep = _ACC_KEEP if self.lockstep else _RT_KEEP
+        self._masters: deque[_Sample] = deque(maxlen=_RT_KEEP)
+        self._slaves: dict[int, _Sample] = {}
+        self.pair: tuple[int, int] | None = None  # realtime: (slave, master) stamps of the
+        self.pair_offset_max_ns = 0               # last command; the largest |offset|
         self._acc_latest: np.ndarray | None = None
         self._acc_arrival_ns = 0
         self._acc_received = 0
@@ -126,7 +141,7 @@ class TtcNode(RigNode):
         self._acc_received += 1  # counted even if invalid: pairing is by arrival index
         qdd = vector(parse_float64_array(data), self.n, 'data')
         self._acc[count] = qdd
-        if len(self._acc) > _ACC_KEEP:
+        if len(self._acc) > self._acc_keep:
             del self._acc[min(self._acc)]
         self._acc_latest = qdd
         self._acc_arrival_ns = time.monotonic_ns()
@@ -149,6 +164,8 @@ class TtcNode(RigNode):
         self.master = _Sample(stamp, q, qd, time.monotonic_ns(), count)
         if self.lockstep:
             self._try_lockstep()
+        else:
+            self._masters.append(self.master)
 
     def _on_slave_state(self, data: bytes) -> None:
         msg = parse_joint_state(data)
@@ -161,11 +178,17 @@ class TtcNode(RigNode):
         if not norm <= self.params.max_state_norm:
             raise DivergenceError(
                 f'slave state |[q, qdot]| = {norm:.6g} at t = '
-                f'{(stamp - self.start_ns) / 1e9:.6f} s exceeds max_state_norm = '
+                f'{self.t_of_stamp(stamp):.6f} s exceeds max_state_norm = '
                 f'{self.params.max_state_norm} (q = {q.tolist()}, qdot = {qd.tolist()})')
         self.slave = _Sample(stamp, q, qd, time.monotonic_ns())
         if self.lockstep:
             self._try_lockstep()
+        elif self.controller.use_observer:
+            self._slaves[stamp] = self.slave  # waits for its estimate
+            if len(self._slaves) > _RT_SLAVE_KEEP:
+                del self._slaves[min(self._slaves)]
+        else:
+            self._try_realtime(self.slave)
 
     def _on_estimate(self, data: bytes) -> None:
         msg = parse_joint_state(data)
@@ -177,6 +200,10 @@ class TtcNode(RigNode):
         self.estimate = _Sample(stamp, d_hat, None, time.monotonic_ns())
         if self.lockstep:
             self._try_lockstep()
+        else:
+            s = self._slaves.get(stamp)
+            if s is not None:
+                self._try_realtime(s)
 
     # -- the command ---------------------------------------------------------------------
     def _acceleration(self, paired_count: int | None) -> np.ndarray | None:
@@ -209,7 +236,7 @@ class TtcNode(RigNode):
         tau = self.controller.torque(s.a, s.b, m.a, m.b, qdd_m, d_hat)
         if not math.isfinite(float(tau @ tau)):
             raise DivergenceError(f'torque {tau.tolist()} N m at t = '
-                                  f'{(s.stamp - self.start_ns) / 1e9:.6f} s is not finite')
+                                  f'{self.t_of_stamp(s.stamp):.6f} s is not finite')
         self._pub.publish(self._out.write(tau))
         self._last_command_stamp = s.stamp
         self.commands += 1
@@ -233,22 +260,46 @@ class TtcNode(RigNode):
             return 'no master/joint_accelerations received yet'
         return None
 
-    def on_tick(self, k: int, k_prev: int | None, now_ns: int) -> None:
-        reason = self._stale(self.stamp_of(k))
-        if reason is not None:
-            if self.commanding:
-                self.count('stale_stops')
-                self.get_logger().warning(f'stopped commanding: {reason}')
-            self.commanding = False
-            self.stale_reason = reason
+    # -- realtime ------------------------------------------------------------------------
+    def _try_realtime(self, s: _Sample) -> None:
+        """Command for slave sample ``s`` (newer than the last one commanded), with the
+        master sample nearest to it in time."""
+        last = self._last_command_stamp
+        if last is not None and s.stamp <= last:
+            return  # an older sample whose estimate came late: a newer one was commanded
+        if not self._check_fresh(self.ros_now_ns()) or not self._masters:
             return
-        m, s = self.master, self.slave
-        assert m is not None and s is not None
-        qdd_m = self._acceleration(None)
+        m = min(self._masters, key=lambda x: abs(x.stamp - s.stamp))
+        qdd_m = self._acceleration(m.count if self.source == 'topic' else None)
+        if qdd_m is None:  # its acceleration is gone: the newest one
+            qdd_m = self._acc_latest
         assert qdd_m is not None
-        self.stats.age(now_ns - min(m.arrival_ns, s.arrival_ns))
-        self._command(s, m, qdd_m, self.estimate.a if self.estimate is not None else None)
-        self.stale_reason = ''
+        self.stats.age(time.monotonic_ns() - s.arrival_ns)
+        d_hat = None
+        if self.controller.use_observer:
+            assert self.estimate is not None
+            d_hat = self.estimate.a
+        self._command(s, m, qdd_m, d_hat)
+        self.pair = (s.stamp, m.stamp)
+        self.pair_offset_max_ns = max(self.pair_offset_max_ns, abs(m.stamp - s.stamp))
+        for stamp in [x for x in self._slaves if x <= s.stamp]:
+            del self._slaves[stamp]
+
+    def _check_fresh(self, now_ns: int) -> bool:
+        reason = self._stale(now_ns)
+        if reason is None:
+            self.stale_reason = ''
+            return True
+        if self.commanding:
+            self.count('stale_stops')
+            self.get_logger().warning(f'stopped commanding: {reason}')
+        self.commanding = False
+        self.stale_reason = reason
+        return False
+
+    def on_tick(self, stamp_ns: int, prev_ns: int | None, steady_ns: int) -> None:
+        # Commands are event-driven; the timer notices inputs that stopped coming.
+        self._check_fresh(stamp_ns)
 
     def on_live_params(self, values: dict[str, Any]) -> None:
         c = self.controller
@@ -261,6 +312,11 @@ class TtcNode(RigNode):
                'acceleration_source': self.source}
         if not self.commanding and self.stale_reason:
             out['not_commanding_because'] = self.stale_reason
+        if self.pair is not None:
+            out['pair_slave_stamp'] = f'{self.pair[0] / 1e9:.9f}'
+            out['pair_master_stamp'] = f'{self.pair[1] / 1e9:.9f}'
+            out['pair_offset_us'] = f'{(self.pair[1] - self.pair[0]) / 1e3:.1f}'
+            out['pair_offset_max_us'] = f'{self.pair_offset_max_ns / 1e3:.1f}'
         return out
 
 

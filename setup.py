@@ -50,6 +50,7 @@ setup(
     entry_points={
         'console_scripts': [
             'teleop-ndob = teleop_ndob_ros.cli:main',
+            'teleop-ndob-example-driver = teleop_ndob_ros.drivers.example_driver:main',
             *[f'{n} = teleop_ndob_ros.nodes.{n}:main' for n in NODES],
         ],
     },

@@ -285,11 +285,12 @@ def requirements(rig: RigParams, *, slave: str, master: str, nodes: Sequence[str
     if 'slave_sim' in nodes:
         add('slave_sim', 'sub', t.SLAVE_COMMAND)
         add('slave_sim', 'pub', t.SLAVE_STATE, t.DISTURBANCE)
-    if slave == 'external':
+    if slave == 'external' and rig.common.timing == 'lockstep':
+        # lockstep: the driver is a step of the chain and must follow /clock like slave_sim;
+        # realtime goes without it: a driver may start late (docs/real-slave.md)
         add(ANY_DRIVER, 'pub', t.SLAVE_STATE)
         add(ANY_DRIVER, 'sub', t.SLAVE_COMMAND)
-        if rig.common.timing == 'lockstep':  # it must follow /clock like slave_sim
-            add(ANY_DRIVER, 'sub', t.CLOCK)
+        add(ANY_DRIVER, 'sub', t.CLOCK)
     add('ndob', 'sub', t.SLAVE_STATE)
     add('ndob', 'pub', t.DISTURBANCE_ESTIMATE)
     add('ttc', 'sub', t.MASTER_STATE, t.SLAVE_STATE)

@@ -63,6 +63,7 @@ class MasterSimNode(RigNode):
         n = self.n = self.arm.n
         self.k: int | None = None  # lockstep: the sample last published
         self.last_ns: int | None = None  # the stamp last published
+        self.published = 0
         self._force_prev: np.ndarray | None = None
         self._force_latest: np.ndarray | None = None
         self._force_arrival_ns = 0
@@ -196,9 +197,11 @@ class MasterSimNode(RigNode):
         self._state_pub.publish(self._state_out.write(stamp_ns, self.arm.q, self.arm.qd,
                                                       effort))
         self.last_ns = stamp_ns
+        self.published += 1
 
     def diagnostic_values(self) -> dict[str, str]:
-        out = {'sample': str(self.k), 'phase': self.phase}
+        out = {'sample': str(self.k), 'phase': self.phase,
+               'published': str(self.published)}
         if self.homing is not None:
             out['homing_duration_s'] = f'{self.homing.duration_s:.3f}'
         return out

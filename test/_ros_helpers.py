@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 from conftest import wait_for
+from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -175,7 +176,8 @@ class Player(Node):
         if topic.name not in self.pubs:
             mt = {topics.JOINT_STATE: JointState,
                   topics.FLOAT64_ARRAY: Float64MultiArray,
-                  topics.CLOCK_TYPE: Clock}[topic.type_name]
+                  topics.CLOCK_TYPE: Clock,
+                  topics.RIG_START.type_name: Time}[topic.type_name]
             self.pubs[topic.name] = self.create_publisher(mt, topic.name, pub_qos(topic))
         return self.pubs[topic.name]
 
@@ -193,6 +195,16 @@ class Player(Node):
         m = Float64MultiArray()
         m.data = [float(x) for x in values]
         self.pub(topic).publish(m)
+
+    def start(self, stamp_ns: int | None = None) -> int:
+        """Realtime: publish the latched ``rig/start_time`` (default: now, by this node's
+        ROS clock); returns it (ns)."""
+        if stamp_ns is None:
+            stamp_ns = self.get_clock().now().nanoseconds
+        m = Time()
+        m.sec, m.nanosec = divmod(int(stamp_ns), _NS)
+        self.pub(topics.RIG_START).publish(m)
+        return int(stamp_ns)
 
     def clock(self, stamp_ns: int) -> None:
         m = Clock()

@@ -44,6 +44,7 @@ def _bench(node_class, ros_context, executor, tmp_path, rig, *, feeds, record,
     executor.add_node(rec)
     player.pub(feeds)
     player.pub(topics.CLOCK)
+    player.pub(topics.RIG_START)
     wait_matched(executor, [node, player, rec])
     return node, player, rec
 
@@ -192,7 +193,7 @@ def test_watchdog_zeroes_torque_and_resumes(ros_context, executor, tmp_path):
                                    'disturbance.offset': [5.0, 5.0]})
     node, player, rec = _bench(SlaveSimNode, ros_context, executor, tmp_path, rig,
                                feeds=topics.SLAVE_COMMAND, record=['/slave/joint_states'])
-    player.clock(node.start_ns)  # go
+    player.start()  # realtime: t = 0 of the profiles
     cmd = [1.0, 2.0]
 
     def commanding(s):
@@ -235,24 +236,24 @@ def test_ttc_stops_commanding_on_stale_state_and_resumes(ros_context, executor, 
                                  sub_qos(topics.SLAVE_COMMAND))
     for n in (player, listener):
         executor.add_node(n)
-    for t in (topics.CLOCK, topics.MASTER_STATE, topics.SLAVE_STATE):
+    for t in (topics.RIG_START, topics.MASTER_STATE, topics.SLAVE_STATE):
         player.pub(t)
     wait_matched(executor, [node, player, listener])
-    player.clock(node.start_ns)
+    player.start()
     last = {'m': -1, 's': -1}
 
     def feed(master=True, slave=True):
+        # one sample per TTC tick, stamped with the ROS clock as a driver does
         def spin(s):
-            k = node.tick_k
-            if k is not None:
-                if master and k > last['m']:
-                    player.joint_state(topics.MASTER_STATE, node.stamp_of(k), list(
-                        rig.common.master_joints), [0.0, 1.5], [0.0, 0.0])
-                    last['m'] = k
-                if slave and k > last['s']:
-                    player.joint_state(topics.SLAVE_STATE, node.stamp_of(k), J, [0.0, 1.5],
-                                       [0.0, 0.0])
-                    last['s'] = k
+            k = node.stats.ticks
+            now = player.get_clock().now().nanoseconds
+            if master and k > last['m']:
+                player.joint_state(topics.MASTER_STATE, now, list(
+                    rig.common.master_joints), [0.0, 1.5], [0.0, 0.0])
+                last['m'] = k
+            if slave and k > last['s']:
+                player.joint_state(topics.SLAVE_STATE, now, J, [0.0, 1.5], [0.0, 0.0])
+                last['s'] = k
             executor.spin_once(timeout_sec=s)
         return spin
 
@@ -264,7 +265,7 @@ def test_ttc_stops_commanding_on_stale_state_and_resumes(ros_context, executor, 
     assert node.counters.get('stale_stops') == 1
     assert node.diagnostic_values()['commanding'] == 'false'
     n = len(cmds)
-    wait_for(lambda: False if node.tick_k is None else node.tick_k > last['s'] + 20, 5.0,
+    wait_for(lambda: node.stats.ticks > last['s'] + 20, 5.0,
              what='more ticks', spin=feed(slave=False))
     assert len(cmds) <= n + 1  # nothing commanded while stale (one may be in flight)
     wait_for(lambda: node.commanding and len(cmds) > n + 5, 5.0, what='commanding again',

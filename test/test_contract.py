@@ -166,3 +166,19 @@ def test_killed_driver_fails_the_run_naming_the_slave_stream(tmp_path: Path,
     # the verdict: the run fails and names the stream that stopped
     assert res.exit_code != 0, 'the run exited 0 after the slave driver died'
     assert res.error is not None and 'slave/joint_states' in res.error, res.error
+
+
+def test_an_external_slave_starts_the_master_where_it_is_and_home_is_an_option() -> None:
+    import argparse
+
+    from teleop_ndob_ros.graph.cli import add_arguments
+    from teleop_ndob_ros.graph.runner import master_start
+
+    rig = load_rig(None, 'paper')
+    assert master_start(rig, slave='sim', home=False) is rig
+    ext = master_start(rig, slave='external', home=False).master_sim
+    assert ext.start_from_slave and not ext.home
+    assert master_start(rig, slave='external', home=True).master_sim.home
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    assert p.parse_args(['--home']).home and not p.parse_args([]).home

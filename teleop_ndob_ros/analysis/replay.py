@@ -244,13 +244,17 @@ class ReplayNode(Node):
     :param namespace: the node's namespace (recorded names are absolute, so only remapping
         rules move them).
     :param on_message: called as ``on_message(msg)`` after each publish (tests, progress).
+    :param restamp: topics (recorded names) whose header stamp (bytes 4..12 of the CDR) is
+        rewritten to this node's ROS clock at publish: the realtime master replay, whose
+        consumers check stamps against their own clock.
     :raises ReplayError: on a bad option or a topic that cannot be replayed.
     :raises BagReadError: if the bag cannot be read.
     """
 
     def __init__(self, bag: str | os.PathLike[str], *, options: ReplayOptions | None = None,
                  context: Any = None, node_name: str = 'teleop_replay', namespace: str = '',
-                 on_message: Callable[[BagMessage], None] | None = None) -> None:
+                 on_message: Callable[[BagMessage], None] | None = None,
+                 restamp: Sequence[str] = ()) -> None:
         self.options = options if options is not None else ReplayOptions()
         self.reader = BagReader(bag)
         try:
@@ -274,6 +278,8 @@ class ReplayNode(Node):
         self._from_ns = self.start_ns + int(round(self.options.start_offset_s * 1e9))
         self._head = _Playhead(self._from_ns, self.options.rate, paused=True)
         self._on_message = on_message
+        self._restamp = {n for n in self.replay_topics if n.lstrip('/') in
+                         {r.lstrip('/') for r in restamp}}
         self.published: dict[str, int] = dict.fromkeys(self.replay_topics, 0)
         self.done = threading.Event()
         self.error: BaseException | None = None
@@ -339,7 +345,11 @@ class ReplayNode(Node):
                 for msg in self._messages():
                     if not self._head.wait_until(msg.log_time_ns):
                         return
-                    self._replay_pubs[msg.topic].publish(msg.data)
+                    data = msg.data
+                    if msg.topic in self._restamp:
+                        sec, nsec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
+                        data = bytes(data[:4]) + _STAMP.pack(sec, nsec) + bytes(data[12:])
+                    self._replay_pubs[msg.topic].publish(data)
                     self.published[msg.topic] += 1
                     if self._on_message is not None:
                         self._on_message(msg)
@@ -451,7 +461,8 @@ def make_master_replay(bag: str | os.PathLike[str], *, timing: str, context: Any
 
     ``timing='lockstep'``: a :class:`LockstepReplayNode` (sample k on ``/clock`` k);
     ``'realtime'``: a :class:`ReplayNode` of the two master topics with their recorded
-    timing (call ``start()`` once the graph is up). Add the node to the executor.
+    timing, the states restamped with the ROS clock (the rig's realtime nodes check stamps
+    against theirs); call ``start()`` once the graph is up. Add the node to the executor.
     """
     if timing == 'lockstep':
         return LockstepReplayNode(bag, context=context, namespace=namespace, remap=remap,
@@ -459,7 +470,7 @@ def make_master_replay(bag: str | os.PathLike[str], *, timing: str, context: Any
     if timing == 'realtime':
         opts = ReplayOptions(rate=rate, topics=MASTER_TOPICS, remap=tuple(remap))
         return ReplayNode(bag, options=opts, context=context, node_name='master_replay',
-                          namespace=namespace)
+                          namespace=namespace, restamp=(tp.MASTER_STATE.name,))
     raise ReplayError(f"timing {timing!r}: expected 'lockstep' or 'realtime'")
 
 

@@ -114,6 +114,14 @@ class _SpectralDisc:
         n, W = self.n, self.W
         e = [cmath.exp(-x * h_s) for x in self.lam]
         g = [_one_minus_exp_over(x, h_s) for x in self.lam]
+        if n == 2:  # the rig's case, unrolled: about 3 us instead of 15
+            (e0, e1), (g0, g1), (A, B) = e, g, W
+            (a00, a01), (a10, a11) = A
+            (b00, b01), (b10, b11) = B
+            return (((a00 * e0 + b00 * e1).real, (a01 * e0 + b01 * e1).real),
+                    ((a10 * e0 + b10 * e1).real, (a11 * e0 + b11 * e1).real)), \
+                   (((a00 * g0 + b00 * g1).real, (a01 * g0 + b01 * g1).real),
+                    ((a10 * g0 + b10 * g1).real, (a11 * g0 + b11 * g1).real))
         K = range(n)
         Phi = tuple(tuple(sum([W[k][i][j] * e[k] for k in K]).real for j in K) for i in K)
         Gam = tuple(tuple(sum([W[k][i][j] * g[k] for k in K]).real for j in K) for i in K)

@@ -13,7 +13,8 @@
         <profile ns="/" node="human_force">
           <topics publish="ALLOW"><topic>human/force</topic><topic>diagnostics</topic>
             <topic>rosout</topic><topic>parameter_events</topic></topics>
-          <topics subscribe="ALLOW"><topic>clock</topic></topics>
+          <topics subscribe="ALLOW"><topic>clock</topic><topic>rig/start_time</topic>
+          </topics>
         </profile>
       </profiles>
     </enclave>
@@ -23,7 +24,8 @@
           <topics publish="ALLOW"><topic>master/joint_states</topic>
             <topic>master/joint_accelerations</topic><topic>diagnostics</topic>
             <topic>rosout</topic><topic>parameter_events</topic></topics>
-          <topics subscribe="ALLOW"><topic>human/force</topic><topic>clock</topic></topics>
+          <topics subscribe="ALLOW"><topic>human/force</topic><topic>clock</topic>
+            <topic>rig/start_time</topic><topic>slave/joint_states</topic></topics>
         </profile>
       </profiles>
     </enclave>
@@ -34,7 +36,7 @@
             <topic>slave/disturbance</topic><topic>diagnostics</topic>
             <topic>rosout</topic><topic>parameter_events</topic></topics>
           <topics subscribe="ALLOW"><topic>slave/effort_controller/commands</topic>
-            <topic>clock</topic></topics>
+            <topic>clock</topic><topic>rig/start_time</topic></topics>
         </profile>
       </profiles>
     </enclave>
@@ -45,7 +47,7 @@
             <topic>diagnostics</topic><topic>rosout</topic><topic>parameter_events</topic>
           </topics>
           <topics subscribe="ALLOW"><topic>slave/joint_states</topic><topic>clock</topic>
-          </topics>
+            <topic>rig/start_time</topic></topics>
         </profile>
       </profiles>
     </enclave>
@@ -57,18 +59,20 @@
           </topics>
           <topics subscribe="ALLOW"><topic>master/joint_states</topic>
             <topic>master/joint_accelerations</topic><topic>slave/joint_states</topic>
-            <topic>ndob/disturbance_estimate</topic><topic>clock</topic></topics>
+            <topic>ndob/disturbance_estimate</topic><topic>clock</topic>
+            <topic>rig/start_time</topic></topics>
         </profile>
       </profiles>
     </enclave>
     <enclave path="/teleop/run">
       <profiles>
-        <!-- teleop-ndob run: the lockstep coordinator owns /clock and watches every topic
+        <!-- teleop-ndob run: the lockstep coordinator owns /clock (realtime: the latched
+             rig/start_time) and watches every topic
              (it counts messages to name a node that does not answer); the recorder lives in
              the same process; a replayed master publishes in place of master_sim. -->
         <profile ns="/" node="coordinator">
-          <topics publish="ALLOW"><topic>clock</topic><topic>rosout</topic>
-            <topic>parameter_events</topic></topics>
+          <topics publish="ALLOW"><topic>clock</topic><topic>rig/start_time</topic>
+            <topic>rosout</topic><topic>parameter_events</topic></topics>
           <topics subscribe="ALLOW"><topic>human/force</topic><topic>master/joint_states</topic>
             <topic>master/joint_accelerations</topic><topic>slave/joint_states</topic>
             <topic>ndob/disturbance_estimate</topic>

@@ -4,8 +4,8 @@
 ``ParameterDescriptor`` per field and returns the filled, validated instance.
 :class:`RigNode` is the base class of the five nodes:
 
-* **time**: sample ``k`` has scenario time ``t_k = sample_time_s(k, period_ns)`` and ROS stamp
-  ``start_time_ns + k period_ns``; physics never reads the wall clock.
+* **time** (lockstep): sample ``k`` has scenario time ``t_k = sample_time_s(k, period_ns)``
+  and ROS stamp ``start_time_ns + k period_ns``; physics never reads the wall clock.
 * **lockstep**: the coordinator's ``/clock`` (stamp of sample k) is the only trigger;
   :meth:`RigNode.on_clock_step` runs for each new k, data callbacks do the rest.
 * **realtime**: the ROS clock (system time, no ``use_sim_time``), as a ros2_control driver

@@ -769,6 +769,9 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                                allow_restart):
                 return
             progress.say('graph complete; ' + ('stepping' if lockstep else 'go'))
+            if not lockstep and result.slave == 'external':
+                progress.say('the master starts at the first slave/joint_states '
+                             'sample; nothing is commanded before it')
             for p in procs:
                 c = p.cpu_s()
                 if c is not None:

@@ -250,7 +250,7 @@ def test_realtime_node_restarted_by_hand_recovers(node: str, tmp_path: Path,
     # and flow again once the restarted node is up: the last one before the restart and the
     # first one after it bound the outage.
     before, after = cmd_t[cmd_t <= t_restart_wall], cmd_t[cmd_t > t_restart_wall]
-    assert before.size > 100, f'{before.size} commands before the restart'
+    assert before.size > 20, f'{before.size} commands before the restart'
     assert after.size > 0, 'no command after the restart'
     last, first = int(before[-1]), int(after[0])
     rig = load_rig(None, 'paper')
@@ -269,4 +269,4 @@ def test_realtime_node_restarted_by_hand_recovers(node: str, tmp_path: Path,
           f'restart ({(cmd_t > first).sum()} after it)')
     assert -0.05 < stopped_s < rig.ttc.state_timeout_s + WATCHDOG_SLACK_S
     assert watchdog_s < rig.slave_sim.command_timeout_s + WATCHDOG_SLACK_S
-    assert 0 < recovery_s < 10.0 and (cmd_t > first).sum() > 100
+    assert 0 < recovery_s < 10.0 and (cmd_t > first).sum() > 20

@@ -268,5 +268,11 @@ def test_realtime_node_restarted_by_hand_recovers(node: str, tmp_path: Path,
           f'{1e3 * watchdog_s:.0f} ms after it; commands again {recovery_s:.2f} s after the '
           f'restart ({(cmd_t > first).sum()} after it)')
     assert -0.05 < stopped_s < rig.ttc.state_timeout_s + WATCHDOG_SLACK_S
-    assert watchdog_s < rig.slave_sim.command_timeout_s + WATCHDOG_SLACK_S
+    # By its cause, not by wall time (a loaded host stalls slave_sim too): the watchdog
+    # torque is in one of the first slave samples slave_sim stamped after the last command
+    # plus command_timeout_s (its tick decides; the next sample reports it).
+    due = last + int(rig.slave_sim.command_timeout_s * 1e9)
+    later = np.flatnonzero(state.stamp_ns > due)
+    assert later.size >= 3 and wd[later[:3]].any(), (
+        f'no watchdog torque in the 3 slave samples after {due} ns: {watchdog_s:.3f} s')
     assert 0 < recovery_s < 10.0 and (cmd_t > first).sum() > 20

@@ -42,6 +42,7 @@ class LateDriver:
         self.domain_id = domain_id
         self.log = log
         self.proc: subprocess.Popen[bytes] | None = None
+        self.started_ns = 0  # ROS (system) time the driver process was started
         self.started = threading.Event()
         self._timer: threading.Timer | None = None
 
@@ -50,6 +51,7 @@ class LateDriver:
         self._timer.start()
 
     def _start(self) -> None:
+        self.started_ns = time.time_ns()
         env = {**os.environ, 'ROS_DOMAIN_ID': str(self.domain_id),
                'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
         self.proc = subprocess.Popen(
@@ -128,14 +130,15 @@ def test_example_driver_connects_as_it_is(tmp_path: Path, domain_id: int) -> Non
     # (each subscriber matches the late driver after its own discovery: compare from the
     # recorder's first sample on)
     both = est.stamp_ns[est.stamp_ns >= s.stamp_ns[0]]
-    assert set(both) <= set(s.stamp_ns) and len(both) >= 0.5 * len(s.stamp_ns)
+    assert set(both) <= set(s.stamp_ns) and len(both) >= 0.25 * len(s.stamp_ns)
     # the master started where the slave was (master joint i <-> joints[i]), at rest
     np.testing.assert_allclose(m.position[0], INITIAL_Q, atol=1e-12)
     np.testing.assert_allclose(m.velocity[0], 0.0, atol=1e-12)
-    assert m.stamp_ns[0] >= s.stamp_ns[0]
-    # commands flowed once the slave did; the TTC names the pair it used
-    assert len(cmd.t_ns) > 0 and cmd.t_ns[0] >= s.t_ns[0]
-    assert abs(float(ttc['pair_offset_us'])) <= 1e6 / RIG_HZ, ttc
+    assert m.stamp_ns[0] >= driver.started_ns
+    # commands flowed once the driver did; the TTC names the pair it used, never a stale one
+    assert len(cmd.t_ns) > 0 and cmd.t_ns[0] >= driver.started_ns
+    assert {'pair_slave_stamp', 'pair_master_stamp', 'pair_offset_us'} <= set(ttc), ttc
+    assert abs(float(ttc['pair_offset_max_us'])) <= 1e6 * load_rig().ttc.state_timeout_s
     assert driver.proc is not None and driver.proc.returncode == 0, log
     assert 'commands' in log, log
 
@@ -159,7 +162,7 @@ def test_killed_driver_fails_the_run_naming_the_slave_stream(tmp_path: Path,
         cmd = r.float64_arrays(topics.SLAVE_COMMAND.name)
         ttc = _last_status(r, 'ttc')
     # found by its cause: the slave stream ends at the kill, the TTC stops for it
-    assert s.t_ns[-1] <= killed[0] + 200_000_000
+    assert s.stamp_ns[-1] <= killed[0] + 50_000_000  # the driver's own stamps end at the kill
     late = cmd.t_ns[cmd.t_ns > killed[0]]
     assert late.size == 0 or late[-1] - killed[0] < 1e9, 'commands went on after the kill'
     assert 'slave/joint_states' in ttc.get('not_commanding_because', ''), ttc

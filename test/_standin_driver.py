@@ -4,7 +4,10 @@ integrator per joint, ``m q̈ = τ - b q̇``), speaking only the ros2_control to
 ``slave/effort_controller/commands`` (in the ``joints`` order of the params file).
 
 Lockstep, like slave_sim: the state of sample 0 on ``/clock`` k = 0, state k+1 on command k
-while k+1 <= N. Run as ``python test/_standin_driver.py PARAMS_FILE`` with ``ROS_DOMAIN_ID``
+while k+1 <= N. State 0 waits until ``slave/joint_states`` is matched with its
+:data:`SUBSCRIBERS` (ndob, ttc, master_sim for its start, the recorder): a volatile sample
+published before a subscriber matched is lost to it, and lockstep would wait for it forever.
+Run as ``python test/_standin_driver.py PARAMS_FILE`` with ``ROS_DOMAIN_ID``
 set; on SIGINT it prints ``commands <n>`` on stdout and exits 0.
 """
 
@@ -13,6 +16,7 @@ from __future__ import annotations
 import struct
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -26,6 +30,8 @@ from std_msgs.msg import Float64MultiArray
 from teleop_ndob_ros import topics
 from teleop_ndob_ros.nodes.qos import pub_qos, sub_qos
 
+#: subscribers of slave/joint_states in the rig: ndob, ttc, master_sim, the recorder
+SUBSCRIBERS = 4
 MASS_KG_M2 = 2.0
 DAMPING_NMS = 5.0
 _NS = 1_000_000_000
@@ -41,6 +47,7 @@ class StandinDriver(Node):
         self.q = np.array([0.0, 1.0])
         self.qd = np.zeros(2)
         self.k: int | None = None
+        self._wait: Any = None
         self.commands = 0
         self.state_pub = self.create_publisher(JointState, topics.SLAVE_STATE.name,
                                                pub_qos(topics.SLAVE_STATE))
@@ -62,8 +69,15 @@ class StandinDriver(Node):
 
     def _on_clock(self, data: bytes) -> None:
         sec, nsec = struct.unpack_from('<iI', data, 4)
-        if self.k is None and sec * _NS + nsec == self.start_ns:
+        if self.k is None and sec * _NS + nsec == self.start_ns and self._wait is None:
+            self._wait = self.create_timer(0.005, self._publish_first)
+            self._publish_first()
+
+    def _publish_first(self) -> None:
+        if self.k is None and self.state_pub.get_subscription_count() >= SUBSCRIBERS:
             self._publish(0, np.zeros(2))
+        if self.k is not None and self._wait is not None:
+            self._wait.cancel()
 
     def _on_command(self, msg: Float64MultiArray) -> None:
         self.commands += 1

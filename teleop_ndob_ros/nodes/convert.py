@@ -289,7 +289,7 @@ class StampCheck:
         if now_ns is not None and stamp_ns > now_ns + tolerance_ns:
             raise BadInputError(self.field, 'stamp_future',
                            f'{self.field}: expected a stamp at most {tolerance_ns / _NS:g} s '
-                           f'after the latest sim time {now_ns / _NS:.9f} s, got '
+                           f'after the receiving node clock {now_ns / _NS:.9f} s, got '
                            f'{stamp_ns / _NS:.9f} s')
 
     def accept(self, stamp_ns: int) -> None:

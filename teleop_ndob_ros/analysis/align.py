@@ -172,12 +172,27 @@ def gap_limit_ns(stamps: np.ndarray) -> int:
     return int(GAP_FACTOR * float(np.median(np.diff(stamps))))
 
 
+def recorded_start_ns(reader: BagReader) -> int | None:
+    """The ROS time a realtime run recorded on ``rig/start_time`` (its scenario t = 0; the
+    stamps are the nodes' ROS clocks), None if the bag has none."""
+    name = '/' + tp.RIG_START.name
+    if name not in reader.topics:
+        return None
+    for m in reader.messages([name]):
+        t = reader.deserialize(m)
+        return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+    return None
+
+
 def _time_origin(rig: RigParams, first_ns: int, *, foreign: bool, slave_first_ns: int,
-                 notes: list[str]) -> int:
-    """Stamp of scenario time 0: the run's ``start_time_s`` when the stamps are on that
-    sim-time base, else the first master stamp (ROS time of a real robot's run)."""
+                 notes: list[str], recorded_start: int | None = None) -> int:
+    """Stamp of scenario time 0: the recorded ``rig/start_time`` of a realtime run; the
+    run's ``start_time_s`` when the stamps are on that sim-time base; else the first master
+    stamp (ROS time of a real robot's run)."""
     if foreign:
         return slave_first_ns
+    if recorded_start is not None and rig.common.timing == 'realtime':
+        return recorded_start
     start = start_ns(rig)
     c = rig.common
     if start - period_ns_for(c.rate_hz) <= first_ns <= start + int(c.duration_s * 1e9):
@@ -246,7 +261,8 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
     ref_log = master.t_ns[rows['q_m']]
     slave_stamps = stamps['q']
     t0 = _time_origin(rig, int(ref[0]), foreign=info.foreign,
-                      slave_first_ns=int(slave_stamps[0]), notes=notes)
+                      slave_first_ns=int(slave_stamps[0]), notes=notes,
+                      recorded_start=recorded_start_ns(reader))
     ok = np.ones(len(ref), dtype=bool)
     out: dict[str, np.ndarray] = {'q_m': cols['q_m'][rows['q_m']]}
     gaps: dict[str, int] = {}

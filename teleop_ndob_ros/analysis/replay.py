@@ -374,6 +374,9 @@ class ReplayNode(Node):
     :param on_message: called as ``on_message(msg)`` after each publish (tests, progress).
     :param on_note: called with each line the player has to say (waiting, timeouts);
         default: the node's logger.
+    :param restamp: topics (recorded names) whose header stamp (bytes 4..12 of the CDR) is
+        rewritten to this node's ROS clock at publish: the realtime master replay, whose
+        consumers check stamps against their own clock.
     :raises ReplayError: on a bad option or a topic that cannot be replayed.
     :raises BagReadError: if the bag cannot be read.
     """
@@ -381,7 +384,8 @@ class ReplayNode(Node):
     def __init__(self, bag: str | os.PathLike[str], *, options: ReplayOptions | None = None,
                  context: Any = None, node_name: str = 'teleop_replay', namespace: str = '',
                  on_message: Callable[[BagMessage], None] | None = None,
-                 on_note: Callable[[str], None] | None = None) -> None:
+                 on_note: Callable[[str], None] | None = None,
+                 restamp: Sequence[str] = ()) -> None:
         self.options = options if options is not None else ReplayOptions()
         self.reader = BagReader(bag)
         try:
@@ -414,6 +418,8 @@ class ReplayNode(Node):
         self._on_message = on_message
         logger = self.get_logger()  # type: ignore[no-untyped-call]
         self._on_note = on_note if on_note is not None else logger.info
+        self._restamp = {n for n in self.replay_topics if n.lstrip('/') in
+                         {r.lstrip('/') for r in restamp}}
         self.published: dict[str, int] = dict.fromkeys(self.replay_topics, 0)
         self._since_check: dict[str, int] = dict.fromkeys(self.replay_topics, 0)
         #: Wall seconds playback was held back waiting for acknowledgements.
@@ -644,7 +650,11 @@ class ReplayNode(Node):
                     if not self._wait_for(msg.log_time_ns):
                         return
                     name = msg.topic
-                    self._replay_pubs[name].publish(msg.data)
+                    data = msg.data
+                    if name in self._restamp:
+                        sec, nsec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
+                        data = bytes(data[:4]) + _STAMP.pack(sec, nsec) + bytes(data[12:])
+                    self._replay_pubs[name].publish(data)
                     self.published[name] += 1
                     self._since_check[name] += 1
                     if (msg.log_time_ns >= next_check
@@ -752,7 +762,8 @@ def make_master_replay(bag: str | os.PathLike[str], *, timing: str, context: Any
 
     ``timing='lockstep'``: a :class:`LockstepReplayNode` (sample k on ``/clock`` k);
     ``'realtime'``: a :class:`ReplayNode` of the two master topics with their recorded
-    timing (call ``start()`` once the graph is up). Add the node to the executor.
+    timing, the states restamped with the ROS clock (the rig's realtime nodes check stamps
+    against theirs); call ``start()`` once the graph is up. Add the node to the executor.
     """
     if timing == 'lockstep':
         return LockstepReplayNode(bag, context=context, namespace=namespace, remap=remap,
@@ -762,7 +773,7 @@ def make_master_replay(bag: str | os.PathLike[str], *, timing: str, context: Any
         opts = ReplayOptions(rate=rate, topics=MASTER_TOPICS, remap=tuple(remap),
                              wait_for_subscribers_s=0.0, wait_for_all_acked_ms=-1)
         return ReplayNode(bag, options=opts, context=context, node_name='master_replay',
-                          namespace=namespace)
+                          namespace=namespace, restamp=(tp.MASTER_STATE.name,))
     raise ReplayError(f"timing {timing!r}: expected 'lockstep' or 'realtime'")
 
 

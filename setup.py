@@ -18,6 +18,8 @@ INSTALL_REQUIRES = [
     'zstandard==0.26.0',
     'rosbags==0.11.9',
     'matplotlib==3.11.2',
+    'pin==4.1.0',  # Pinocchio: rigid-body dynamics of URDF arms (core/urdf.py)
+    'example-robot-data==6.0.0',  # URDFs of real robots: robot.example
 ]
 TEST_REQUIRES = [
     'pytest==9.2.0',
@@ -38,6 +40,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config/urdf', glob('config/urdf/*.urdf')),
     ],
     install_requires=INSTALL_REQUIRES,
     extras_require={'test': TEST_REQUIRES},

@@ -29,6 +29,7 @@ master_sim:
     arm.payload_kg: 0.0
     arm.friction_Nms_per_rad: [0.0, 0.0]
     arm.gravity_mps2: 0.0        # horizontal plane
+    gravity_compensation: true   # URDF masters only: the leader's motors cancel g(q)
     q0_rad: [0.0, 1.5707963267948966]
     qd0_rad_s: [0.0, 0.0]
     substeps: 1
@@ -149,3 +150,99 @@ ttc:
   ros__parameters:
     duration_s: 12.0
     t_from_s: 2.0
+
+# ---- URDF arms (Pinocchio; docs/robots.md) ------------------------------------------------
+
+# The paper's run through the paper's arm as a URDF (config/urdf/paper_two_link.urdf): the
+# same metrics as the analytic model (test_urdf_paper.py). Absolute link angles as (37)-(44);
+# the joint axes are vertical, so gravity does no work, and it is switched off besides.
+/scenario/paper_urdf/slave_sim:
+  ros__parameters:
+    robot.example: paper_two_link
+    robot.angles: absolute
+    robot.task_axes: xy
+    robot.gravity_mps2: [0.0, 0.0, 0.0]
+    robot.payload_kg: 30.0       # a point mass at frame `tip`, as (41)-(43)
+
+# A UR5 carrying a 5 kg tool at tool0, in gravity, elbow up. A sinusoidal load on the shoulder
+# and the elbow; the operator draws a circle of about 10 cm at the tool with a rotating
+# horizontal force on a gravity-compensated, damped leader (see docs/robots.md for the choice).
+/scenario/ur5_payload/all:
+  ros__parameters:
+    duration_s: 30.0
+    t_from_s: 5.0
+/scenario/ur5_payload/slave_sim:
+  ros__parameters:
+    robot.example: ur5
+    robot.ee_frame: tool0
+    robot.payload_kg: 5.0
+    q0_rad: [0.0, -1.2, 1.5, -1.9, -1.5707963267948966, 0.0]
+    disturbance.kind: sinusoid
+    disturbance.offset: [0.0, 10.0, 5.0, 0.0, 0.0, 0.0]
+    disturbance.amplitude: [0.0, 10.0, 5.0, 0.0, 0.0, 0.0]
+    disturbance.omega_rad_s: [0.0, 0.5, 2.0, 0.0, 0.0, 0.0]
+    disturbance.phase_rad: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+/scenario/ur5_payload/master_sim:
+  ros__parameters:
+    robot.friction_Nms_per_rad: [5.0, 5.0, 5.0, 5.0, 5.0, 5.0]  # the hand damps the leader
+    q0_rad: [0.0, -1.2, 1.5, -1.9, -1.5707963267948966, 0.0]
+# Gains: the UR5's wrist is light, so the paper's soft gains let a shoulder/elbow estimation
+# error swing it by 0.2 rad; here the observer is five times faster than the paper's, without
+# coupling (L = 50 I: real poles at -50, h 50 = 0.05 at 1 kHz), and the error system is
+# critically damped at -10 (p1 = 20 I, p2 = 100 I).
+/scenario/ur5_payload/ndob:
+  ros__parameters:
+    L: [50.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 50.0]
+/scenario/ur5_payload/ttc:
+  ros__parameters:
+    p1: [20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 20.0]
+    p2: [100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0]
+/scenario/ur5_payload/human_force:
+  ros__parameters:
+    force.kind: sinusoid           # F = F0 [-sin(w t), cos(w t), 0] N, one turn per 10 s
+    force.offset: [0.0, 0.0, 0.0]
+    force.amplitude: [2.4, 0.9, 0.0]
+    force.omega_rad_s: [0.6283185307179586, 0.6283185307179586, 0.0]
+    force.phase_rad: [3.141592653589793, 1.5707963267948966, 0.0]
+
+# The double pendulum of example-robot-data (0.5 kg, joints about x), hanging in gravity: a
+# constant load on the shoulder, a step on the elbow at 5 s; the operator swings the leader's
+# tip sideways (y) by about +-5 cm.
+/scenario/double_pendulum_gravity/all:
+  ros__parameters:
+    duration_s: 20.0
+    t_from_s: 3.0
+/scenario/double_pendulum_gravity/slave_sim:
+  ros__parameters:
+    robot.example: double_pendulum
+    robot.ee_frame: link3
+    robot.friction_Nms_per_rad: [0.0, 0.0]
+    q0_rad: [2.841592653589793, 0.3]   # hanging, the upper arm 0.3 rad off the vertical
+    torque_limit_Nm: [5.0, 5.0]
+    disturbance.kind: step
+    disturbance.offset: [0.05, 0.0]
+    disturbance.final: [0.05, 0.03]
+    disturbance.step_time_s: 5.0
+    disturbance.rise_time_s: 0.5
+/scenario/double_pendulum_gravity/master_sim:
+  ros__parameters:
+    robot.friction_Nms_per_rad: [0.05, 0.05]   # the URDF's joint damping
+    q0_rad: [2.841592653589793, 0.3]   # hanging, the upper arm 0.3 rad off the vertical
+# The arm is ~1000 times lighter than the paper's (mu = 3.3e-4 kg m^2), so an estimation
+# error moves it ~1000 times more (21): the observer is ten times faster than the paper's
+# (poles -50 +- 86.6i, its damping ratio) and the error system critically damped at -10.
+/scenario/double_pendulum_gravity/ttc:
+  ros__parameters:
+    torque_limit_Nm: [5.0, 5.0]
+    p1: [20.0, 0.0, 0.0, 20.0]
+    p2: [100.0, 0.0, 0.0, 100.0]
+/scenario/double_pendulum_gravity/ndob:
+  ros__parameters:
+    L: [50.0, 86.60254037844386, -86.60254037844386, 50.0]
+/scenario/double_pendulum_gravity/human_force:
+  ros__parameters:
+    force.kind: sinusoid
+    force.offset: [0.0, 0.0, 0.0]
+    force.amplitude: [0.0, 0.02, 0.0]
+    force.omega_rad_s: [0.0, 1.0, 0.0]
+    force.phase_rad: [0.0, 0.0, 0.0]

@@ -32,6 +32,7 @@ from .params import (
     CommonParams,
     ParamError,
     RigParams,
+    RobotParams,
     from_flat,
     to_flat,
 )
@@ -180,6 +181,7 @@ def resolve(cfg: LoadedConfig, scenario: str = 'paper',
     except ParamError as exc:
         raise ConfigError(f'{cfg.path} (scenario {scenario!r}): {exc}') from None
     rig = RigParams(common=common, **nodes)
+    rig = with_robots(rig, f'{cfg.path} (scenario {scenario!r})')
     _check_semantics(rig, cfg.path, scenario)
     return rig
 
@@ -191,12 +193,17 @@ def _check_semantics(rig: RigParams, path: Path, scenario: str) -> None:
     from .core.ttc import validate_tracking_gains
 
     where = f'{path} (scenario {scenario!r})'
+    n = len(rig.common.joints)
+    for key, value in (('ndob.L', rig.ndob.L), ('ttc.p1', rig.ttc.p1), ('ttc.p2', rig.ttc.p2)):
+        if len(value) != n * n:
+            raise ConfigError(f'{where}: {key}: expected {n * n} values ({n}x{n} for {n} '
+                              f'joints, row-major), got {len(value)}: {list(value)}')
     try:
-        validate_observer_gain(rig.ndob.L, 2)
+        validate_observer_gain(rig.ndob.L, n)
     except CoreError as exc:
         raise ConfigError(f'{where}: ndob.L = {list(rig.ndob.L)}: {exc}') from None
     try:
-        validate_tracking_gains(rig.ttc.p1, rig.ttc.p2, 2)
+        validate_tracking_gains(rig.ttc.p1, rig.ttc.p2, n)
     except CoreError as exc:
         raise ConfigError(f'{where}: ttc.p1/p2 = {list(rig.ttc.p1)}/{list(rig.ttc.p2)}: '
                           f'{exc}') from None
@@ -220,10 +227,13 @@ def load_rig(path: str | Path | None = None, scenario: str = 'paper',
 
 def node_params_yaml(rig: RigParams) -> dict[str, Any]:
     """The resolved set as a ROS 2 params mapping (``/**`` and one section per node), with
-    floats written as floats so ROS types every value as declared."""
+    floats written as floats so ROS types every value as declared. Empty lists (the
+    ``robot.*`` lists of an analytic arm) are left out: rcl leaves an empty YAML sequence
+    uninitialised, and the node's declared default is that same empty list."""
     out: dict[str, Any] = {'/**': {'ros__parameters': to_flat(rig.common)}}
     for name in NODE_NAMES:
-        out[name] = {'ros__parameters': to_flat(rig.node(name))}
+        out[name] = {'ros__parameters': {k: v for k, v in to_flat(rig.node(name)).items()
+                                         if v != []}}
     return out
 
 
@@ -231,3 +241,223 @@ def write_params_file(rig: RigParams, path: Path) -> Path:
     """Write :func:`node_params_yaml` to ``path`` for ``--params-file``."""
     path.write_text(yaml.safe_dump(node_params_yaml(rig), sort_keys=False))
     return path
+
+
+# -- URDF robots ----------------------------------------------------------------------------
+#: ``robot.example`` -> its file under example-robot-data's ``robots/`` directory.
+EXAMPLE_URDFS = {
+    'ur5': 'ur_description/urdf/ur5_robot.urdf',
+    'panda': 'panda_description/urdf/panda.urdf',
+    'so101': 'so_arm_description/urdf/so101.urdf',
+    'z1': 'z1_description/urdf/z1.urdf',
+    'double_pendulum': 'double_pendulum_description/urdf/double_pendulum_simple.urdf',
+}
+EXAMPLE_ROBOTS_DIR = Path('cmeel.prefix') / 'share' / 'example-robot-data' / 'robots'
+#: Nodes whose ``robot`` defaults to the slave's: the master (kinematically identical, as in
+#: the paper and an SO-100 leader/follower pair) and the nominal models of NDOB and TTC.
+ROBOT_NODES = ('slave_sim', 'master_sim', 'ndob', 'ttc')
+#: Effort limits the URDF does not give are capped here (the torque-limit parameters' range).
+MAX_TORQUE_LIMIT_NM = 1e6
+
+
+def is_urdf(robot: RobotParams) -> bool:
+    """True when a robot section selects a URDF (``urdf`` or ``example``)."""
+    return bool(robot.urdf or robot.example)
+
+
+def urdf_file(robot: RobotParams, key: str = 'robot') -> Path:
+    """The URDF file a robot section names: ``robot.urdf`` as given (relative to the working
+    directory), ``robot.example`` from example-robot-data or this package's config/urdf/.
+
+    :raises ConfigError: both or neither given, or an example not installed.
+    """
+    if robot.urdf and robot.example:
+        raise ConfigError(f'{key}.urdf = {robot.urdf!r} and {key}.example = '
+                          f'{robot.example!r}: expected one of them, not both')
+    if robot.urdf:
+        return Path(robot.urdf).expanduser()
+    if robot.example == 'paper_two_link':
+        return default_config_path().parent / 'urdf' / 'paper_two_link.urdf'
+    rel = EXAMPLE_URDFS.get(robot.example)
+    if rel is None:
+        raise ConfigError(f'{key}.example = {robot.example!r}: expected one of '
+                          f"{['paper_two_link', *EXAMPLE_URDFS]}")
+    for entry in sys.path:
+        candidate = Path(entry) / EXAMPLE_ROBOTS_DIR / rel
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f'{key}.example = {robot.example!r}: {rel} not found under '
+                      f'{EXAMPLE_ROBOTS_DIR} on sys.path (pip install example-robot-data)')
+
+
+def _inherit(own: RobotParams, slave: RobotParams, *, keep_payload: bool) -> RobotParams:
+    # Keys left at their defaults take the slave's value; a master keeps its own payload.
+    default = RobotParams()
+    changes = {}
+    for f in dataclasses.fields(RobotParams):
+        if keep_payload and f.name.startswith('payload_'):
+            continue
+        if getattr(own, f.name) == getattr(default, f.name):
+            changes[f.name] = getattr(slave, f.name)
+    return dataclasses.replace(own, **changes)
+
+
+def with_robots(rig: RigParams, where: str) -> RigParams:
+    """``rig`` with its URDF robots resolved: the master and the nominal models inherit the
+    slave's robot, and every per-joint value left at its two-joint default takes the robot's
+    (joint names, initial state from the URDF's limits, effort limits as torque limits,
+    n x n gains with the paper's poles; see docs/robots.md). Each robot is loaded once here,
+    so a URDF that fails, a joint or frame that is not in it, or a locked value outside its
+    limits is a :class:`ConfigError` naming the key before anything runs. An analytic rig is
+    returned unchanged.
+    """
+    from .core.urdf import UrdfError
+    from .params import HumanForceParams, MasterSimParams, NdobParams, SlaveSimParams, TtcParams
+    from .scenario import default_gains, robot_model
+
+    slave_robot = rig.slave_sim.robot
+    if not is_urdf(slave_robot):
+        for name in ROBOT_NODES[1:]:
+            if rig.node(name).robot != RobotParams():
+                raise ConfigError(f'{where}: {name}.robot.*: set, but slave_sim.robot selects '
+                                  'no URDF; expected slave_sim.robot.urdf or .example first '
+                                  '(the master and the nominal models follow the slave)')
+        return rig
+    defaults = {'master_sim': (MasterSimParams().arm, 'arm'),
+                'slave_sim': (SlaveSimParams().arm, 'arm'),
+                'ndob': (NdobParams().nominal, 'nominal'), 'ttc': (TtcParams().nominal,
+                                                                   'nominal')}
+    nodes: dict[str, Any] = {}
+    models = {}
+    for name in ROBOT_NODES:
+        node = rig.node(name)
+        default_arm, arm_key = defaults[name]
+        if getattr(node, arm_key) != default_arm:
+            raise ConfigError(f'{where}: {name}.{arm_key}.*: set, but the robot is a URDF '
+                              f'({name}.robot); expected robot.* keys (robot.payload_kg for '
+                              'the load)')
+        robot = node.robot if name == 'slave_sim' else _inherit(
+            node.robot, slave_robot, keep_payload=name == 'master_sim')
+        key = f'{name}.robot'
+        try:
+            models[name] = robot_model(robot, urdf_file(robot, key), gravity=not (
+                name == 'master_sim' and rig.master_sim.gravity_compensation))
+        except UrdfError as exc:
+            raise ConfigError(f'{where}: {key}.{exc.key}: {exc}') from None
+        nodes[name] = dataclasses.replace(node, robot=robot)
+    slave, master = models['slave_sim'], models['master_sim']
+    n = slave.n
+    for name in ROBOT_NODES[1:]:
+        if models[name].n != n:
+            raise ConfigError(f'{where}: {name}.robot: {models[name].n} controlled joints '
+                              f'({list(models[name].joint_names)}); expected {n}, as '
+                              f'slave_sim.robot ({list(slave.joint_names)})')
+
+    def per_joint(value: tuple[Any, ...], two_joint_default: tuple[Any, ...], fill: Any,
+                  key: str, size: int = n) -> tuple[Any, ...]:
+        if value == tuple(two_joint_default):
+            value = tuple(fill)
+        if len(value) != size:
+            raise ConfigError(f'{where}: {key} = {list(value)}: expected {size} values, one '
+                              f'per joint of {list(slave.joint_names)}')
+        return value
+
+    D = RigParams()
+    common = dataclasses.replace(
+        rig.common,
+        joints=per_joint(rig.common.joints, D.common.joints, slave.joint_names,
+                         '/**.joints'),
+        master_joints=per_joint(rig.common.master_joints, D.common.master_joints,
+                                ['master_' + j for j in master.joint_names],
+                                '/**.master_joints'))
+    home = _home(slave)
+    effort = tuple(float(min(e, MAX_TORQUE_LIMIT_NM)) for e in slave.effort_limit)
+    m_task = len(master.task_axes)
+    L, p1, p2 = default_gains(n)
+    for name, model in (('master_sim', master), ('slave_sim', slave)):
+        node = nodes[name]
+        q0 = per_joint(node.q0_rad, D.node(name).q0_rad, home, f'{name}.q0_rad')
+        qd0 = per_joint(node.qd0_rad_s, D.node(name).qd0_rad_s, (0.0,) * n,
+                        f'{name}.qd0_rad_s')
+        theta = model.joint_angles(np_array(q0))
+        outside = [(j, t, lo, hi) for j, t, lo, hi in zip(
+            model.joint_names, theta, model.lower_limit, model.upper_limit)
+            if not lo <= t <= hi]
+        if outside:
+            raise ConfigError(f'{where}: {name}.q0_rad = {list(q0)}: outside the URDF '
+                              'position limits: ' + ', '.join(
+                                  f'{j} = {t:.6g} not in [{lo:.6g}, {hi:.6g}]'
+                                  for j, t, lo, hi in outside))
+        changes: dict[str, Any] = {'q0_rad': q0, 'qd0_rad_s': qd0}
+        if name == 'slave_sim':
+            changes['torque_limit_Nm'] = per_joint(
+                node.torque_limit_Nm, D.slave_sim.torque_limit_Nm, effort,
+                'slave_sim.torque_limit_Nm')
+            changes['watchdog_damping_Nms_per_rad'] = per_joint(
+                node.watchdog_damping_Nms_per_rad, D.slave_sim.watchdog_damping_Nms_per_rad,
+                (D.slave_sim.watchdog_damping_Nms_per_rad[0],) * n,
+                'slave_sim.watchdog_damping_Nms_per_rad')
+            changes['disturbance'] = _profile_for(node.disturbance, n,
+                                                  'slave_sim.disturbance', where)
+        nodes[name] = dataclasses.replace(node, **changes)
+    ttc_limit = per_joint(nodes['ttc'].torque_limit_Nm, D.ttc.torque_limit_Nm, effort,
+                          'ttc.torque_limit_Nm')
+    for key, limit in (('slave_sim.torque_limit_Nm', nodes['slave_sim'].torque_limit_Nm),
+                       ('ttc.torque_limit_Nm', ttc_limit)):
+        over = [(j, lim, e) for j, lim, e in zip(slave.joint_names, limit, effort) if lim > e]
+        if over:
+            raise ConfigError(f'{where}: {key} = {list(limit)}: above the URDF effort limits '
+                              '(a config may tighten them, never loosen them): ' + ', '.join(
+                                  f'{j}: {lim:g} > {e:g} N m' for j, lim, e in over))
+    nodes['ndob'] = dataclasses.replace(nodes['ndob'], L=_gain(rig.ndob.L, D.ndob.L, L, n))
+    nodes['ttc'] = dataclasses.replace(
+        nodes['ttc'], torque_limit_Nm=ttc_limit, p1=_gain(rig.ttc.p1, D.ttc.p1, p1, n),
+        p2=_gain(rig.ttc.p2, D.ttc.p2, p2, n))
+    force = _profile_for(rig.human_force.force, m_task, 'human_force.force', where)
+    return dataclasses.replace(
+        rig, common=common, human_force=HumanForceParams(force=force),
+        master_sim=nodes['master_sim'], slave_sim=nodes['slave_sim'], ndob=nodes['ndob'],
+        ttc=nodes['ttc'])
+
+
+def np_array(values: tuple[float, ...]) -> Any:
+    import numpy as np
+
+    return np.array(values, dtype=float)
+
+
+def _home(model: Any) -> tuple[float, ...]:
+    # 0 where the limits allow it, else the middle of the range.
+    out = []
+    for lo, hi in zip(model.lower_limit, model.upper_limit):
+        out.append(0.0 if lo <= 0.0 <= hi else float((lo + hi) / 2))
+    theta = np_array(tuple(out))
+    return tuple(float(x) for x in model.q_from_joint_angles(theta))
+
+
+def _gain(value: tuple[float, ...], paper: tuple[float, ...], default: Any,
+          n: int) -> tuple[float, ...]:
+    # The paper's 2x2 gain on an n-joint robot means "the paper's poles on every joint".
+    if value == paper and n != 2:
+        return tuple(float(x) for x in default.reshape(-1))
+    return value
+
+
+def _profile_for(p: Any, m: int, key: str, where: str) -> Any:
+    """A profile's vectors at length ``m``: the two-component zero defaults become m zeros;
+    every vector given must have m components."""
+    if p.kind == 'paper':
+        if m != 2:
+            raise ConfigError(f"{where}: {key}.kind = 'paper': eqs. (45)/(47) have 2 "
+                              f'components; this robot needs {m}: expected another kind '
+                              '(constant, step, sinusoid, chirp, noise)')
+        return p
+    changes = {}
+    for f in ('offset', 'amplitude', 'omega_rad_s', 'phase_rad', 'final', 'noise_sigma'):
+        v = getattr(p, f)
+        if v == (0.0, 0.0):
+            v = (0.0,) * m
+        if len(v) != m:
+            raise ConfigError(f'{where}: {key}.{f} = {list(v)}: expected {m} values')
+        changes[f] = v
+    return dataclasses.replace(p, **changes)

@@ -24,6 +24,11 @@ NODE_NAMES = ('human_force', 'master_sim', 'slave_sim', 'ndob', 'ttc')
 PROFILE_KINDS = ('paper', 'constant', 'step', 'sinusoid', 'chirp', 'noise')
 TIMING_MODES = ('lockstep', 'realtime')
 ACCEL_SOURCES = ('topic', 'differentiate', 'zero')
+#: ``robot.example``: URDFs from example-robot-data, and the paper's arm in config/urdf/.
+ROBOT_EXAMPLES = ('ur5', 'panda', 'so101', 'z1', 'double_pendulum', 'paper_two_link')
+#: ``size=_N``: an array with one value per joint (or per force component): the robot sets
+#: its length, and :mod:`teleop_ndob_ros.config` checks it against the model.
+_N = None
 
 
 def _f(default: Any, description: str, **extra: Any) -> Any:
@@ -45,13 +50,13 @@ class ProfileParams:
     """
 
     kind: str = _f('paper', 'profile kind', choices=PROFILE_KINDS)
-    offset: tuple[float, ...] = _f((0.0, 0.0), 'constant part (N or N m)', size=2)
+    offset: tuple[float, ...] = _f((0.0, 0.0), 'constant part (N or N m)', size=_N)
     amplitude: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid/chirp amplitude (N or N m)',
-                                      size=2)
+                                      size=_N)
     omega_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid angular frequency (rad/s)',
-                                        size=2, range=(0.0, 1e4))
-    phase_rad: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid phase (rad)', size=2)
-    final: tuple[float, ...] = _f((0.0, 0.0), 'step: value after the step (N or N m)', size=2)
+                                        size=_N, range=(0.0, 1e4))
+    phase_rad: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid phase (rad)', size=_N)
+    final: tuple[float, ...] = _f((0.0, 0.0), 'step: value after the step (N or N m)', size=_N)
     step_time_s: float = _f(1.0, 'step: time of the step (s)', range=(0.0, 1e6))
     rise_time_s: float = _f(0.0, 'step: ramp duration; 0 is an ideal step (s)',
                             range=(0.0, 1e6))
@@ -59,10 +64,48 @@ class ProfileParams:
     chirp_f1_hz: float = _f(1.0, 'chirp: end frequency (Hz)', range=(0.0, 1e3))
     chirp_duration_s: float = _f(60.0, 'chirp: sweep duration (s)', range=(1e-6, 1e6))
     noise_sigma: tuple[float, ...] = _f((0.0, 0.0), 'noise: RMS per component (N or N m)',
-                                        size=2, range=(0.0, 1e6))
+                                        size=_N, range=(0.0, 1e6))
     noise_cutoff_hz: float = _f(1.0, 'noise: band limit (Hz)', range=(1e-6, 1e3))
     noise_components: int = _f(32, 'noise: sinusoids per component', range=(1, 4096))
     seed: int = _f(0, 'noise: random seed', range=(0, 2**31 - 1))
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """A serial arm from a URDF (:class:`teleop_ndob_ros.core.urdf.UrdfArm`, Pinocchio).
+
+    Empty ``urdf`` and ``example``: the analytic two-link arm of ``arm.*`` / ``nominal.*``.
+    On ``master_sim``, ``ndob`` and ``ttc``, keys left at their defaults are taken from
+    ``slave_sim``'s robot (the master's payload excepted): one URDF for the whole rig.
+    """
+
+    urdf: str = _f('', 'URDF file of the arm; empty: robot.example or the analytic arm')
+    example: str = _f('', 'a shipped URDF instead of a path (example-robot-data, and the '
+                      "paper's arm in config/urdf/)", choices=('', *ROBOT_EXAMPLES))
+    joints: tuple[str, ...] = _f((), 'controlled joints in command order; empty: every joint '
+                                 'of the URDF', size=_N)
+    locked_joints: tuple[str, ...] = _f((), 'joints held fixed (a gripper); every other '
+                                        'uncontrolled joint is locked at its neutral value',
+                                        size=_N)
+    locked_values: tuple[float, ...] = _f((), 'value of each locked joint, within its URDF '
+                                          'limits (rad or m)', size=_N)
+    ee_frame: str = _f('', 'end-effector frame: forward kinematics, Jacobian, the human '
+                       "force's point; empty: the URDF's last frame")
+    task_axes: str = _f('xyz', 'rows of the end-effector position the human force acts on',
+                        choices=('xyz', 'xy', 'xz', 'yz'))
+    payload_kg: float = _f(0.0, 'point mass rigidly attached at payload_frame',
+                           range=(0.0, 1e4))
+    payload_frame: str = _f('', 'frame carrying the payload; empty: ee_frame')
+    payload_offset_m: tuple[float, ...] = _f((0.0, 0.0, 0.0), 'payload position in that '
+                                             'frame (m)', size=3, range=(-10.0, 10.0))
+    gravity_mps2: tuple[float, ...] = _f((0.0, 0.0, -9.81), "gravity in the URDF's world "
+                                         'frame (m/s^2)', size=3, range=(-100.0, 100.0))
+    friction_Nms_per_rad: tuple[float, ...] = _f(
+        (), 'viscous friction per controlled joint; empty: the URDF dynamics damping '
+        '(N m s/rad)', size=_N, range=(0.0, 1e4))
+    angles: str = _f('relative', 'relative: URDF joint angles; absolute: link angles from the '
+                     "base x axis (planar arms; the paper's coordinates)",
+                     choices=('relative', 'absolute'))
 
 
 @dataclass(frozen=True)
@@ -74,9 +117,9 @@ class CommonParams:
                      'command arrived; realtime: every node on its own timer',
                      choices=TIMING_MODES)
     joints: tuple[str, ...] = _f(('joint1', 'joint2'), 'slave joint names, in command order',
-                                 size=2)
+                                 size=_N)
     master_joints: tuple[str, ...] = _f(('master_joint1', 'master_joint2'),
-                                        'master joint names', size=2)
+                                        'master joint names', size=_N)
     start_time_s: float = _f(1.0, 'sim time of sample 0 (s); > 0 so no stamp is ever zero',
                              range=(1e-3, 1e6))
     duration_s: float = _f(60.0, 'run length (s)', range=(1e-3, 1e6))
@@ -96,8 +139,11 @@ class MasterSimParams:
     """``master_sim``: the master arm, driven by ``J^T F_H`` (no motor torque)."""
 
     arm: TwoLinkParams = field(default_factory=TwoLinkParams)
-    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=2)
-    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=2)
+    robot: RobotParams = field(default_factory=RobotParams)
+    gravity_compensation: bool = _f(True, "URDF master: its motors cancel g(q) (a leader "
+                                    "arm's usual mode), so only the human force moves it")
+    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=_N)
+    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=_N)
     substeps: int = _f(1, 'RK4 steps per period', range=(1, 1000))
 
 
@@ -107,18 +153,19 @@ class SlaveSimParams:
     a real driver must also have (saturation, command watchdog)."""
 
     arm: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
-    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=2)
-    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=2)
+    robot: RobotParams = field(default_factory=RobotParams)
+    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=_N)
+    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=_N)
     substeps: int = _f(1, 'RK4 steps per period', range=(1, 1000))
     disturbance: ProfileParams = field(default_factory=lambda: ProfileParams(kind='paper'))
     torque_limit_Nm: tuple[float, ...] = _f((1000.0, 1000.0),
                                             'saturation of the applied torque, per joint (N m)',
-                                            size=2, range=(0.0, 1e6))
+                                            size=_N, range=(0.0, 1e6))
     command_timeout_s: float = _f(0.05, 'realtime: no valid command for this long -> '
                                   'watchdog torque (s)', range=(1e-4, 60.0))
     watchdog_damping_Nms_per_rad: tuple[float, ...] = _f(
         (50.0, 50.0), 'watchdog torque = -damping * qdot, a brake; 0 gives zero torque '
-        '(N m s/rad)', size=2, range=(0.0, 1e4))
+        '(N m s/rad)', size=_N, range=(0.0, 1e4))
 
 
 @dataclass(frozen=True)
@@ -127,8 +174,9 @@ class NdobParams:
 
     L: tuple[float, ...] = _f((0.0, -1.0, 100.0, 10.0),
                               'observer gain L, row-major; -L must be Hurwitz (1/s)',
-                              size=4, live=True)
+                              size=_N, live=True)
     nominal: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
+    robot: RobotParams = field(default_factory=RobotParams)
     gap_timeout_s: float = _f(0.05, 'samples further apart than this restart the observer '
                               'from the current state (s)', range=(1e-4, 60.0))
     max_estimate_Nm: float = _f(1e5, 'an estimate norm above this stops the run (N m)',
@@ -140,10 +188,11 @@ class TtcParams:
     """``ttc``: the tracking controller (20) on the *nominal* slave model."""
 
     p1: tuple[float, ...] = _f((10.0, 0.0, 0.0, 10.0), 'velocity-error gain p1, row-major '
-                               '(1/s)', size=4, live=True)
+                               '(1/s)', size=_N, live=True)
     p2: tuple[float, ...] = _f((10.0, 0.0, 0.0, 10.0), 'position-error gain p2, row-major '
-                               '(1/s^2)', size=4, live=True)
+                               '(1/s^2)', size=_N, live=True)
     nominal: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
+    robot: RobotParams = field(default_factory=RobotParams)
     use_observer: bool = _f(True, 'cancel the NDOB estimate (false: the paper without-'
                             'observer case, d_hat = 0)')
     master_acceleration_source: str = _f(
@@ -153,7 +202,7 @@ class TtcParams:
                                 range=(0.01, 1e4))
     torque_limit_Nm: tuple[float, ...] = _f((1000.0, 1000.0),
                                             'clip of the commanded torque, per joint (N m)',
-                                            size=2, range=(0.0, 1e6))
+                                            size=_N, range=(0.0, 1e6))
     state_timeout_s: float = _f(0.1, 'realtime: stop commanding when master or slave state '
                                 'is older than this (s)', range=(1e-4, 60.0))
     max_state_norm: float = _f(1e4, 'a slave state norm |[q, qdot]| above this stops the '

@@ -6,16 +6,21 @@ cannot drift apart.
 
 from __future__ import annotations
 
-from typing import Any
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .core import profiles as pr
 from .core.bounds import IssBounds, iss_bounds
 from .core.metrics import error_metrics
-from .core.robot import TwoLinkArm, TwoLinkParams
+from .core.robot import RobotModel, TwoLinkArm, TwoLinkParams
 from .core.simulation import LoopSetup, SimResult
-from .params import PROFILE_KINDS, ProfileParams, RigParams
+from .params import PROFILE_KINDS, ProfileParams, RigParams, RobotParams
+
+if TYPE_CHECKING:  # core.urdf imports Pinocchio on first use, not here
+    from .core.urdf import UrdfArm
 
 
 def build_profile(p: ProfileParams, *, role: str) -> pr.Profile:
@@ -43,6 +48,69 @@ def arm(p: TwoLinkParams) -> TwoLinkArm:
     return TwoLinkArm(p)
 
 
+def robot_model(robot: RobotParams, path: Path, *, gravity: bool = True) -> UrdfArm:
+    """A :class:`~teleop_ndob_ros.core.urdf.UrdfArm` from a resolved ``robot.*`` section and
+    its file (:func:`teleop_ndob_ros.config.urdf_file`); ``gravity=False`` zeroes the gravity
+    vector (a gravity-compensated master).
+
+    :raises UrdfError: with ``key`` naming the ``robot.*`` key at fault.
+    """
+    from .core.urdf import UrdfArm, UrdfError
+
+    if len(robot.locked_values) != len(robot.locked_joints):
+        raise UrdfError(f'locked_values = {list(robot.locked_values)}: expected one value per '
+                        f'locked joint {list(robot.locked_joints)}', 'locked_values')
+    return UrdfArm(
+        path, joints=robot.joints or None,
+        locked=dict(zip(robot.locked_joints, robot.locked_values)),
+        ee_frame=robot.ee_frame or None, payload_kg=robot.payload_kg,
+        payload_frame=robot.payload_frame or None, payload_offset_m=robot.payload_offset_m,
+        gravity_mps2=robot.gravity_mps2 if gravity else (0.0, 0.0, 0.0),
+        friction_Nms_per_rad=robot.friction_Nms_per_rad or None, angles=robot.angles,
+        task_axes=robot.task_axes)
+
+
+#: The paper's observer gain (46) in normal form: ``-L`` has the same poles, -5 ± 8.66i
+#: (|λ| = 10), and ``‖e^{-Lt}‖ = e^{-5t}``, so one joint's disturbance rate does not leak
+#: amplified into its partner's estimate (the paper's form turns 10 N m/s into 10 N m).
+PAPER_POLE_BLOCK = np.array([[5.0, 5.0 * math.sqrt(3.0)], [-5.0 * math.sqrt(3.0), 5.0]])
+
+
+def default_gains(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(L, p1, p2)`` for ``n`` joints with the paper's poles: ``L`` block-diagonal with
+    :data:`PAPER_POLE_BLOCK` on joint pairs (1, 2), (3, 4), ... and, for odd ``n``, 10 on the
+    last joint (a real pole at the pair's natural frequency); ``p1 = p2 = 10 I``, the error
+    system ``s² + 10 s + 10`` on every joint (22)."""
+    L = np.zeros((n, n))
+    for i in range(0, n - 1, 2):
+        L[i:i + 2, i:i + 2] = PAPER_POLE_BLOCK
+    if n % 2:
+        L[n - 1, n - 1] = 10.0
+    return L, 10.0 * np.eye(n), 10.0 * np.eye(n)
+
+
+def rig_models(rig: RigParams) -> dict[str, RobotModel]:
+    """The robot of each node (``master_sim``, ``slave_sim``, ``ndob``, ``ttc``): the URDF
+    arms of a resolved rig (:func:`teleop_ndob_ros.config.with_robots`), else the analytic
+    two-link arms. Equal robot sections share one model (its per-sample cache then serves
+    both the observer and the controller)."""
+    from .config import is_urdf, urdf_file
+
+    if not is_urdf(rig.slave_sim.robot):
+        return {'master_sim': arm(rig.master_sim.arm), 'slave_sim': arm(rig.slave_sim.arm),
+                'ndob': arm(rig.ndob.nominal), 'ttc': arm(rig.ttc.nominal)}
+    built: dict[tuple[RobotParams, bool], RobotModel] = {}
+    out: dict[str, RobotModel] = {}
+    for name in ('master_sim', 'slave_sim', 'ndob', 'ttc'):
+        robot = rig.node(name).robot
+        gravity = not (name == 'master_sim' and rig.master_sim.gravity_compensation)
+        key = (robot, gravity)
+        if key not in built:
+            built[key] = robot_model(robot, urdf_file(robot, f'{name}.robot'), gravity=gravity)
+        out[name] = built[key]
+    return out
+
+
 def matrix(flat: tuple[float, ...]) -> np.ndarray:
     """A flat row-major parameter as a square matrix."""
     n = int(round(len(flat) ** 0.5))
@@ -52,9 +120,10 @@ def matrix(flat: tuple[float, ...]) -> np.ndarray:
 def loop_setup(rig: RigParams, *, delay_steps: int = 0) -> LoopSetup:
     """The offline loop for a resolved parameter set."""
     c = rig.common
+    models = rig_models(rig)
     return LoopSetup(
-        master=arm(rig.master_sim.arm), slave=arm(rig.slave_sim.arm),
-        ndob_model=arm(rig.ndob.nominal), ttc_model=arm(rig.ttc.nominal),
+        master=models['master_sim'], slave=models['slave_sim'],
+        ndob_model=models['ndob'], ttc_model=models['ttc'],
         L=matrix(rig.ndob.L), p1=matrix(rig.ttc.p1), p2=matrix(rig.ttc.p2),
         human_force=build_profile(rig.human_force.force, role='force'),
         disturbance=build_profile(rig.slave_sim.disturbance, role='disturbance'),
@@ -73,7 +142,8 @@ def bounds_for(rig: RigParams) -> IssBounds:
     dist = build_profile(rig.slave_sim.disturbance, role='disturbance')
     sup = pr.sup_norm(dist, 0.0, rig.common.duration_s)
     return iss_bounds(matrix(rig.ndob.L), matrix(rig.ttc.p1), matrix(rig.ttc.p2),
-                      mu=arm(rig.slave_sim.arm).min_inertia_eigenvalue(), sup_d_dot=sup)
+                      mu=rig_models(rig)['slave_sim'].min_inertia_eigenvalue(),
+                      sup_d_dot=sup)
 
 
 def metrics_object(rig: RigParams, *, scenario: str, t: np.ndarray, q_m: np.ndarray,

@@ -38,6 +38,8 @@ def test_yaml_keys_equal_dataclass_fields() -> None:
         # parameter is spelled out in the file.
         optional = {f for f in fields for prof in ('force.', 'disturbance.')
                     if f.startswith(prof) and f != prof + 'kind'}
+        # The analytic arm needs no robot.* section (URDF arms: the scenarios, robots.md).
+        optional |= {f for f in fields if f.startswith('robot.')}
         assert fields - optional <= keys, (node, fields - optional - keys)
 
 

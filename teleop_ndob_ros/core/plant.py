@@ -146,7 +146,7 @@ class SimulatedArm:
 
             def f(ts: float, x: Vec) -> Vec:
                 dt = ts - t
-                if n == 2:  # unrolled: the same operations as the loop below
+                if len(u) == 2:  # unrolled: the same operations as the loop below
                     us: Vec = (u[0] + slope[0] * dt, u[1] + slope[1] * dt)
                 else:
                     us = tuple([a + s * dt for a, s in zip(u, slope)])

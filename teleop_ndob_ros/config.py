@@ -354,9 +354,12 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
                               f'slave_sim.robot ({list(slave.joint_names)})')
 
     def per_joint(value: tuple[Any, ...], two_joint_default: tuple[Any, ...], fill: Any,
-                  key: str, size: int = n) -> tuple[Any, ...]:
-        if value == tuple(two_joint_default):
+                  key: str, *, from_urdf: bool = False) -> tuple[Any, ...]:
+        # A two-joint default is the robot's value when the URDF has one (names, effort
+        # limits), else only when it cannot apply (n != 2).
+        if value == tuple(two_joint_default) and (from_urdf or n != 2):
             value = tuple(fill)
+        size = n
         if len(value) != size:
             raise ConfigError(f'{where}: {key} = {list(value)}: expected {size} values, one '
                               f'per joint of {list(slave.joint_names)}')
@@ -366,10 +369,10 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
     common = dataclasses.replace(
         rig.common,
         joints=per_joint(rig.common.joints, D.common.joints, slave.joint_names,
-                         '/**.joints'),
+                         '/**.joints', from_urdf=True),
         master_joints=per_joint(rig.common.master_joints, D.common.master_joints,
                                 ['master_' + j for j in master.joint_names],
-                                '/**.master_joints'))
+                                '/**.master_joints', from_urdf=True))
     home = _home(slave)
     effort = tuple(float(min(e, MAX_TORQUE_LIMIT_NM)) for e in slave.effort_limit)
     m_task = len(master.task_axes)
@@ -392,7 +395,7 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
         if name == 'slave_sim':
             changes['torque_limit_Nm'] = per_joint(
                 node.torque_limit_Nm, D.slave_sim.torque_limit_Nm, effort,
-                'slave_sim.torque_limit_Nm')
+                'slave_sim.torque_limit_Nm', from_urdf=True)
             changes['watchdog_damping_Nms_per_rad'] = per_joint(
                 node.watchdog_damping_Nms_per_rad, D.slave_sim.watchdog_damping_Nms_per_rad,
                 (D.slave_sim.watchdog_damping_Nms_per_rad[0],) * n,
@@ -401,7 +404,7 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
                                                   'slave_sim.disturbance', where)
         nodes[name] = dataclasses.replace(node, **changes)
     ttc_limit = per_joint(nodes['ttc'].torque_limit_Nm, D.ttc.torque_limit_Nm, effort,
-                          'ttc.torque_limit_Nm')
+                          'ttc.torque_limit_Nm', from_urdf=True)
     for key, limit in (('slave_sim.torque_limit_Nm', nodes['slave_sim'].torque_limit_Nm),
                        ('ttc.torque_limit_Nm', ttc_limit)):
         over = [(j, lim, e) for j, lim, e in zip(slave.joint_names, limit, effort) if lim > e]

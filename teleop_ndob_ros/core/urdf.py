@@ -158,15 +158,15 @@ class UrdfArm:
         self._A_inv_T = np.ascontiguousarray(self._A_inv.T)
         self._perm = np.array([pin_order.index(name) for name in controlled])
 
-        def frame_id(name: str, what: str) -> int:
+        def frame_id(name: str, what: str, key: str) -> int:
             if not model.existFrame(name):
                 frames = [f.name for f in model.frames]
                 raise UrdfError(f'{self.path}: {what} {name!r} is not a frame of the model; '
-                                f'its frames are {frames}', what.replace(' ', '_'))
+                                f'its frames are {frames}', key)
             return int(model.getFrameId(name))
 
         self.ee_frame = ee_frame or model.frames[len(model.frames) - 1].name
-        self._ee = frame_id(self.ee_frame, 'ee frame')
+        self._ee = frame_id(self.ee_frame, 'end-effector frame', 'ee_frame')
         self.payload_kg = float(payload_kg)
         self.payload_frame = payload_frame or self.ee_frame
         inertia = (np.zeros((3, 3)) if payload_inertia_kgm2 is None
@@ -175,7 +175,7 @@ class UrdfArm:
             raise UrdfError(f'payload_kg = {payload_kg}: expected a finite value >= 0',
                             'payload_kg')
         if self.payload_kg > 0.0 or np.any(inertia != 0.0):
-            frame = model.frames[frame_id(self.payload_frame, 'payload frame')]
+            frame = model.frames[frame_id(self.payload_frame, 'payload frame', 'payload_frame')]
             offset = pin.SE3(np.eye(3), np.asarray(payload_offset_m, dtype=float).reshape(3))
             body = pin.Inertia(self.payload_kg, np.zeros(3), inertia)
             model.appendBodyToJoint(frame.parentJoint, body, frame.placement * offset)

@@ -1,0 +1,112 @@
+"""Offline speed of a URDF arm (the ``ur5_payload`` scenario) beside its unavoidable kernel.
+
+``urdf_kernel_us_per_step`` is the bare cost of the Pinocchio calls one loop step makes:
+the calls are counted during a short run (each Pinocchio function the model uses is wrapped
+by a counter), then each is timed alone in a tight loop at a state of that run, and
+``Σ count × cost / steps`` is the kernel. ``urdf_overhead_ratio`` is the loop's CPU time per
+step over that kernel (goal ≤ 3): everything else the loop does in Python (observer,
+controller, RK4 stages, profiles, conversions). Both from the same process, so the machine's
+load cancels in the ratio. A bench figure, never a test.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+#: Pinocchio functions :class:`~teleop_ndob_ros.core.urdf.UrdfArm` calls in a loop step.
+KERNEL_FUNCTIONS = ('crba', 'nonLinearEffects', 'computeGeneralizedGravity',
+                    'computeCoriolisMatrix', 'aba', 'computeFrameJacobian')
+
+
+@contextmanager
+def counting(calls: Counter[str]) -> Iterator[None]:
+    """Count the calls of :data:`KERNEL_FUNCTIONS` made inside the block."""
+    import pinocchio as pin
+
+    originals = {name: getattr(pin, name) for name in KERNEL_FUNCTIONS}
+
+    def wrap(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def counted(*args: Any) -> Any:
+            calls[name] += 1
+            return fn(*args)
+        return counted
+
+    try:
+        for name, fn in originals.items():
+            setattr(pin, name, wrap(name, fn))
+        yield
+    finally:
+        for name, fn in originals.items():
+            setattr(pin, name, fn)
+
+
+def _bare_cost_us(model: Any, q: np.ndarray, qd: np.ndarray, repeats: int) -> dict[str, float]:
+    import pinocchio as pin
+
+    m, d = model.model, model.data
+    tau = np.zeros(model.n)
+    ee = model._ee
+    args: dict[str, tuple[Any, ...]] = {
+        'crba': (m, d, q), 'nonLinearEffects': (m, d, q, qd),
+        'computeGeneralizedGravity': (m, d, q), 'computeCoriolisMatrix': (m, d, q, qd),
+        'aba': (m, d, q, qd, tau),
+        'computeFrameJacobian': (m, d, q, ee, pin.LOCAL_WORLD_ALIGNED)}
+    out = {}
+    for name, a in args.items():
+        fn = getattr(pin, name)
+        best = float('inf')
+        for _ in range(3):
+            t0 = time.process_time()
+            for _ in range(repeats):
+                fn(*a)
+            best = min(best, (time.process_time() - t0) / repeats)
+        out[name] = best * 1e6
+    return out
+
+
+def measure_offline_urdf(duration_s: float = 5.0, *, scenario: str = 'ur5_payload',
+                         count_s: float = 0.2, repeats: int = 20000) -> dict[str, Any]:
+    """``offline_urdf_steps_per_s`` (wall and CPU), ``urdf_kernel_us_per_step``,
+    ``urdf_overhead_ratio`` and the call counts per step, for ``scenario``."""
+    from ..config import load_rig
+    from ..core.simulation import simulate_discrete
+    from ..scenario import loop_setup
+
+    def setup_for(seconds: float) -> Any:
+        rig = load_rig(scenario=scenario, overrides={'common': {
+            'duration_s': seconds, 't_from_s': min(seconds / 2, 1.0)}})
+        return loop_setup(rig)
+
+    calls: Counter[str] = Counter()
+    short = setup_for(count_s)
+    with counting(calls):
+        res = simulate_discrete(short)
+    per_step = {k: v / short.steps for k, v in calls.items()}
+    setup = setup_for(duration_s)
+    w0, c0 = time.perf_counter(), time.process_time()
+    simulate_discrete(setup)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    k = len(res.t) // 2
+    slave, master = setup.slave, setup.master
+    cost = _bare_cost_us(slave, np.ascontiguousarray(res.q[k]), np.ascontiguousarray(res.qd[k]),
+                         repeats)
+    # The master has its own model (no payload, no gravity): its calls cost about the same.
+    del master
+    kernel = sum(per_step.get(name, 0.0) * cost[name] for name in KERNEL_FUNCTIONS)
+    loop_us = cpu / setup.steps * 1e6
+    return {
+        'offline_urdf_steps_per_s': setup.steps / wall,
+        'offline_urdf_steps_per_s_cpu': setup.steps / cpu,
+        'urdf_loop_us_per_step_cpu': loop_us,
+        'urdf_kernel_us_per_step': kernel,
+        'urdf_overhead_ratio': loop_us / kernel,
+        'urdf_calls_per_step': per_step,
+        'urdf_call_cost_us': cost,
+        'scenario': scenario, 'joints': slave.n, 'duration_s': duration_s,
+    }

@@ -1,0 +1,243 @@
+"""URDF arms through Pinocchio (core/urdf.py): the paper's arm as a URDF equals the analytic
+model, real arms conserve energy and obey Remark 2, and a bad robot section fails before
+anything runs, naming its key."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from teleop_ndob_ros.config import ConfigError, load_rig, urdf_file
+from teleop_ndob_ros.core.plant import SimulatedArm
+from teleop_ndob_ros.core.robot import TwoLinkArm, TwoLinkParams
+from teleop_ndob_ros.core.simulation import simulate_discrete
+from teleop_ndob_ros.core.urdf import UrdfArm, UrdfError
+from teleop_ndob_ros.params import RobotParams
+from teleop_ndob_ros.scenario import default_gains, loop_setup, result_metrics, rig_models
+
+pytest.importorskip('pinocchio')
+
+PAPER_URDF = urdf_file(RobotParams(example='paper_two_link'))
+PANDA_ARM = [f'panda_joint{i}' for i in range(1, 8)]
+
+
+def _paper(payload_kg: float) -> tuple[UrdfArm, TwoLinkArm]:
+    return (UrdfArm(PAPER_URDF, angles='absolute', task_axes='xy', payload_kg=payload_kg,
+                    gravity_mps2=(0.0, 0.0, 0.0)),
+            TwoLinkArm(TwoLinkParams(payload_kg=payload_kg)))
+
+
+@pytest.mark.parametrize('payload_kg', [0.0, 30.0])
+def test_paper_urdf_equals_two_link_arm(payload_kg: float) -> None:
+    # Two independent statements of (37)-(44): Pinocchio on the URDF in absolute angles, and
+    # the closed form.
+    urdf, analytic = _paper(payload_kg)
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        q, qd = rng.uniform(-4.0, 4.0, 2), rng.uniform(-3.0, 3.0, 2)
+        tau = rng.uniform(-100.0, 100.0, 2)
+        for name, args in (('mass_matrix', (q,)), ('coriolis', (q, qd)),
+                           ('mdot_qd', (q, qd)), ('jacobian', (q,)),
+                           ('forward_kinematics', (q,)), ('gravity', (q,)),
+                           ('forward_dynamics', (q, qd, tau))):
+            assert_allclose(getattr(urdf, name)(*args), getattr(analytic, name)(*args),
+                            rtol=1e-12, atol=1e-12, err_msg=name)
+    # μ by sampling can only over-estimate the true minimum, and not by much.
+    mu = analytic.min_inertia_eigenvalue()
+    assert mu <= urdf.min_inertia_eigenvalue() <= mu * 1.001
+
+
+def test_paper_run_through_the_urdf_gives_the_paper_metrics() -> None:
+    # The whole 60 s paper run, once with the analytic arms, once through the URDF.
+    paper, urdf = load_rig(scenario='paper'), load_rig(scenario='paper_urdf')
+    assert isinstance(rig_models(urdf)['slave_sim'], UrdfArm)
+    a = result_metrics(paper, simulate_discrete(loop_setup(paper)), scenario='paper')
+    b = result_metrics(urdf, simulate_discrete(loop_setup(urdf)), scenario='paper')
+    for key in ('tracking_rms_rad', 'tracking_max_rad', 'tracking_norm_max_rad',
+                'estimation_rms', 'estimation_max', 'estimation_norm_max'):
+        assert_allclose(b[key], a[key], rtol=0.0, atol=1e-9, err_msg=key)
+    assert b['bound_estimation'] == a['bound_estimation']
+
+
+@pytest.mark.parametrize(('example', 'joints'), [('ur5', None), ('panda', PANDA_ARM)])
+def test_energy_is_conserved_to_rk4_accuracy(example: str, joints: list[str] | None) -> None:
+    # τ = d = 0, no friction, gravity on: kinetic + potential energy (Pinocchio's own
+    # functions, independent of the ABA the plant integrates) stays constant up to RK4's
+    # O(h⁴) error, which falls ~16x when the step halves.
+    path = urdf_file(RobotParams(example=example))
+    n = 6 if joints is None else len(joints)
+    arm = UrdfArm(path, joints=joints, friction_Nms_per_rad=[0.0] * n)
+    q0 = arm.sample_configurations(1, seed=4)[0]
+    qd0 = np.random.default_rng(3).uniform(-1.0, 1.0, n)
+    e0 = arm.kinetic_energy(q0, qd0) + arm.potential_energy(q0)
+    drift = {}
+    for h in (0.002, 0.001):
+        plant = SimulatedArm(arm, q0, qd0)
+        worst = 0.0
+        for k in range(int(round(2.0 / h))):
+            plant.step(k * h, np.zeros(n), h)
+            worst = max(worst, abs(arm.kinetic_energy(plant.q, plant.qd)
+                                   + arm.potential_energy(plant.q) - e0))
+        drift[h] = worst
+    assert abs(arm.potential_energy(plant.q) - arm.potential_energy(q0)) > 0.1  # it fell
+    assert drift[0.001] < 1e-6 * abs(e0), drift
+    assert drift[0.002] / drift[0.001] > 10.0, drift
+
+
+def test_remark_2_ur5_in_gravity() -> None:
+    # A constant joint disturbance on a UR5 with its 5 kg tool, master held still: the
+    # estimate converges (e_d -> 0) and the tracking error falls to rounding; without the
+    # observer the same load leaves a steady error.
+    d = [0.0, 20.0, 10.0, 2.0, 0.0, 0.0]
+    ov = {'human_force': {'force.kind': 'constant', 'force.offset': [0.0, 0.0, 0.0]},
+          'slave_sim': {'disturbance.kind': 'constant', 'disturbance.offset': d},
+          'common': {'duration_s': 4.0, 't_from_s': 3.0}}
+    rig = load_rig(scenario='ur5_payload', overrides=ov)
+    res = simulate_discrete(loop_setup(rig))
+    assert_allclose(res.d[-1], d)
+    assert np.max(np.abs(res.d[-1] - res.d_hat[-1])) < 1e-9
+    assert np.max(np.abs(res.q[-1] - res.q_m[-1])) < 1e-9
+    assert np.max(np.abs(res.d[0] - res.d_hat[0])) > 1.0  # it did have something to learn
+    ov['common'] = {'duration_s': 1.0, 't_from_s': 0.5}
+    off = load_rig(scenario='ur5_payload', overrides={**ov, 'ttc': {'use_observer': False}})
+    res = simulate_discrete(loop_setup(off))
+    assert np.max(np.abs(res.q[-1] - res.q_m[-1])) > 1e-3
+
+
+def test_payload_adds_the_weight_of_a_point_mass() -> None:
+    # Δg = -J_pᵀ m g for a point mass at the tool: Pinocchio's RNEA with the appended body
+    # against its frame Jacobian.
+    path = urdf_file(RobotParams(example='ur5'))
+    bare = UrdfArm(path, ee_frame='tool0')
+    loaded = UrdfArm(path, ee_frame='tool0', payload_kg=5.0)
+    q = bare.sample_configurations(5, seed=1)
+    for qi in q:
+        expected = bare.gravity(qi) - bare.jacobian(qi).T @ (5.0 * bare.gravity_mps2)
+        assert_allclose(loaded.gravity(qi), expected, rtol=1e-12, atol=1e-10)
+
+
+def test_joint_order_and_locked_joints() -> None:
+    path = urdf_file(RobotParams(example='panda'))
+    arm = UrdfArm(path, joints=PANDA_ARM, locked={'panda_finger_joint1': 0.02,
+                                                   'panda_finger_joint2': 0.02})
+    rev = UrdfArm(path, joints=PANDA_ARM[::-1], locked={'panda_finger_joint1': 0.02,
+                                                         'panda_finger_joint2': 0.02})
+    assert arm.n == 7 and rev.joint_names == tuple(PANDA_ARM[::-1])
+    q = arm.sample_configurations(1, seed=2)[0]
+    qd = np.linspace(-0.5, 0.5, 7)
+    assert_allclose(rev.mass_matrix(q[::-1]), arm.mass_matrix(q)[::-1, ::-1], atol=1e-12)
+    assert_allclose(rev.bias(q[::-1], qd[::-1]), arm.bias(q, qd)[::-1], atol=1e-12)
+    assert_allclose(rev.jacobian(q[::-1]), arm.jacobian(q)[:, ::-1], atol=1e-12)
+    assert_allclose(rev.effort_limit, arm.effort_limit[::-1])
+    # A batch evaluates member by member.
+    qs = arm.sample_configurations(3, seed=5)
+    assert_allclose(arm.mass_matrix(qs)[1], arm.mass_matrix(qs[1]))
+
+
+def test_default_gains_have_the_paper_poles_on_every_joint() -> None:
+    paper = np.linalg.eigvals(-np.array([[0.0, -1.0], [100.0, 10.0]]))
+    for n in (6, 7):
+        L, p1, p2 = default_gains(n)
+        eig = np.linalg.eigvals(-L)
+        pairs = n // 2
+        expected = [*np.repeat(paper, pairs), *([-10.0] if n % 2 else [])]
+        assert_allclose(np.sort_complex(eig), np.sort_complex(expected), atol=1e-9)
+        assert_allclose(p1, 10.0 * np.eye(n))
+        assert_allclose(p2, 10.0 * np.eye(n))
+
+
+def _cfg(tmp_path: Path, slave: dict[str, object], **nodes: dict[str, object]) -> Path:
+    sections = {'slave_sim': slave, **nodes}
+    text = ''.join(f'/scenario/t/{name}:\n  ros__parameters: {json.dumps(values)}\n'
+                   for name, values in sections.items())
+    base = (Path(__file__).resolve().parent.parent / 'config' / 'teleop.yaml').read_text()
+    p = tmp_path / 'cfg.yaml'
+    p.write_text(base + '\n' + text)
+    return p
+
+
+UR5 = {'robot.example': 'ur5', 'disturbance.kind': 'constant',
+       'disturbance.offset': [0.0] * 6}
+FORCE = {'force.kind': 'constant', 'force.offset': [0.0, 0.0, 0.0]}
+
+
+def test_a_ur5_section_resolves_with_the_robot_defaults(tmp_path: Path) -> None:
+    rig = load_rig(_cfg(tmp_path, UR5, human_force=FORCE), scenario='t')
+    assert rig.common.joints[0] == 'shoulder_pan_joint' and len(rig.ndob.L) == 36
+    assert rig.slave_sim.torque_limit_Nm == (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
+    assert rig.master_sim.robot.example == 'ur5' and rig.master_sim.robot.payload_kg == 0.0
+
+
+@pytest.mark.parametrize(('slave', 'nodes', 'match'), [
+    ({'robot.urdf': 'BROKEN'}, {}, r'slave_sim\.robot\.urdf: .*cannot load it as a URDF'),
+    ({'robot.urdf': '/nonexistent/arm.urdf'}, {}, r'slave_sim\.robot\.urdf: .*no such URDF'),
+    ({'robot.joints': ['shoulder_pan_joint', 'elbow_joynt']}, {},
+     r"slave_sim\.robot\.joints: .*joint 'elbow_joynt' is not in the URDF"),
+    ({'robot.example': 'panda', 'robot.joints': PANDA_ARM,
+      'robot.locked_joints': ['panda_finger_joint1'], 'robot.locked_values': [0.5],
+      'disturbance.offset': [0.0] * 7},
+     {}, r'slave_sim\.robot\.locked_values: .*panda_finger_joint1.* = 0\.5: expected a value '
+         r'within its limits \[0\.0, 0\.04\]'),
+    ({}, {'master_sim': {'robot.ee_frame': 'hand'}},
+     r"master_sim\.robot\.ee_frame: .*'hand' is not a frame of the model"),
+    ({'torque_limit_Nm': [150.0, 150.0, 150.0, 28.0, 28.0, 50.0]}, {},
+     r'slave_sim\.torque_limit_Nm = .*above the URDF effort limits .*wrist_3_joint: 50 > 28'),
+    ({'q0_rad': [0.0, 0.0, 4.0, 0.0, 0.0, 0.0]}, {},
+     r'slave_sim\.q0_rad = .*outside the URDF position limits: elbow_joint = 4'),
+    ({'disturbance.offset': [1.0, 2.0]}, {},
+     r'slave_sim\.disturbance\.offset = \[1\.0, 2\.0\]: expected 6 values'),
+])
+def test_bad_robot_sections_fail_naming_the_key(tmp_path: Path, slave: dict[str, object],
+                                               nodes: dict[str, dict[str, object]],
+                                               match: str) -> None:
+    broken = tmp_path / 'BROKEN'
+    broken.write_text('<robot name="x"><link name="a"><joint></robot')
+    values = {**UR5, **slave}
+    if values.get('robot.urdf') == 'BROKEN':
+        values['robot.urdf'] = str(broken)
+    if 'robot.urdf' in values:
+        values.pop('robot.example')
+    nodes = {'human_force': FORCE, **nodes}
+    with pytest.raises(ConfigError, match=match):
+        load_rig(_cfg(tmp_path, values, **nodes), scenario='t')
+
+
+def test_urdf_errors_carry_the_argument_at_fault() -> None:
+    with pytest.raises(UrdfError, match=r"end-effector frame 'nope' is not a frame") as info:
+        UrdfArm(PAPER_URDF, ee_frame='nope')
+    assert info.value.key == 'ee_frame'
+    with pytest.raises(UrdfError, match='parallel joint axes') as info:
+        UrdfArm(urdf_file(RobotParams(example='ur5')), angles='absolute')
+    assert info.value.key == 'angles'
+
+
+def test_simulate_cli_runs_the_ur5_scenario(capsys: pytest.CaptureFixture[str]) -> None:
+    from teleop_ndob_ros.cli import main
+
+    assert main(['simulate', '--scenario', 'ur5_payload', '--duration', '1.0',
+                 '--t-from', '0.5', '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out['tracking_rms_rad']) == 6
+    assert out['estimation_norm_max'] is not None
+
+
+def test_ur5_payload_scenario_is_physically_sensible() -> None:
+    # Torques within the UR5's effort limits after the transient, joints within their limits,
+    # velocities within theirs, tracking at the millimetre scale at the tool.
+    rig = load_rig(scenario='ur5_payload', overrides={'common': {'duration_s': 6.0,
+                                                                 't_from_s': 1.0}})
+    res = simulate_discrete(loop_setup(rig))
+    slave = rig_models(rig)['slave_sim']
+    assert isinstance(slave, UrdfArm)
+    after = res.t >= 1.0
+    assert np.all(np.abs(res.tau[after]) <= 0.8 * slave.effort_limit)
+    theta = slave.joint_angles(res.q)
+    assert np.all((theta >= slave.lower_limit) & (theta <= slave.upper_limit))
+    assert np.all(np.abs(res.qd) <= slave.velocity_limit)
+    tool_error = np.linalg.norm(slave.forward_kinematics(res.q[after])
+                                - slave.forward_kinematics(res.q_m[after]), axis=-1)
+    assert np.max(tool_error) < 5e-3

@@ -33,6 +33,7 @@ from .params import (
     ParamError,
     RigParams,
     RobotParams,
+    flat_fields,
     from_flat,
     to_flat,
 )
@@ -174,9 +175,11 @@ def resolve(cfg: LoadedConfig, scenario: str = 'paper',
     for layer in layers:
         for target, values in layer.items():
             merged.setdefault(target, {}).update(values)
+    sizes = _robot_sizes(merged, f'{cfg.path} (scenario {scenario!r})')
     try:
-        common = from_flat(CommonParams, merged.get('common', {}), '/**.')
-        nodes = {name: from_flat(NODE_PARAMS[name], merged.get(name, {}), f'{name}.')
+        common = from_flat(CommonParams, merged.get('common', {}), '/**.', sizes.get('common'))
+        nodes = {name: from_flat(NODE_PARAMS[name], merged.get(name, {}), f'{name}.',
+                                 sizes.get(name))
                  for name in NODE_NAMES}
     except ParamError as exc:
         raise ConfigError(f'{cfg.path} (scenario {scenario!r}): {exc}') from None
@@ -290,6 +293,53 @@ def urdf_file(robot: RobotParams, key: str = 'robot') -> Path:
                       f'{EXAMPLE_ROBOTS_DIR} on sys.path (pip install example-robot-data)')
 
 
+def _robot_section(values: dict[str, Any], key: str, where: str) -> RobotParams:
+    sub = {k[len('robot.'):]: v for k, v in values.items() if k.startswith('robot.')}
+    try:
+        robot: RobotParams = from_flat(RobotParams, sub, f'{key}.')
+    except ParamError as exc:
+        raise ConfigError(f'{where}: {exc}') from None
+    return robot
+
+
+def _load_robot(robot: RobotParams, key: str, where: str, *, gravity: bool = True) -> Any:
+    from .core.urdf import UrdfError
+    from .scenario import robot_model
+
+    try:
+        return robot_model(robot, urdf_file(robot, key), gravity=gravity)
+    except UrdfError as exc:
+        raise ConfigError(f'{where}: {key}.{exc.key}: {exc}') from None
+
+
+def _robot_sizes(merged: dict[str, dict[str, Any]], where: str) -> dict[str, dict[str, int]]:
+    """The array lengths of a URDF rig (``{section: {key: length}}``, empty for the
+    analytic arm). Values of :data:`~teleop_ndob_ros.params.PER_JOINT` keys that are still
+    the two-joint defaults (the base file spells them out) are dropped from ``merged``, so
+    :func:`with_robots` gives them the robot's values."""
+    from .params import PER_JOINT, robot_sizes
+
+    slave_robot = _robot_section(merged.get('slave_sim', {}), 'slave_sim.robot', where)
+    if not is_urdf(slave_robot):
+        return {}
+    master_robot = _inherit(_robot_section(merged.get('master_sim', {}), 'master_sim.robot',
+                                           where), slave_robot, keep_payload=True)
+    slave = _load_robot(slave_robot, 'slave_sim.robot', where)
+    master = _load_robot(master_robot, 'master_sim.robot', where)
+    out = {}
+    for section, keys in PER_JOINT.items():
+        sizes = out[section] = robot_sizes(section, slave.n, len(master.task_axes))
+        dc = CommonParams if section == 'common' else NODE_PARAMS[section]
+        defaults = {f.name: f.default for f in flat_fields(dc) if f.name in keys}
+        values = merged.get(section, {})
+        for key, default in defaults.items():
+            value = values.get(key)
+            if (isinstance(value, list | tuple) and tuple(value) == tuple(default)
+                    and len(value) != sizes[key]):
+                del values[key]
+    return out
+
+
 def _inherit(own: RobotParams, slave: RobotParams, *, keep_payload: bool) -> RobotParams:
     # Keys left at their defaults take the slave's value; a master keeps its own payload.
     default = RobotParams()
@@ -311,9 +361,8 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
     limits is a :class:`ConfigError` naming the key before anything runs. An analytic rig is
     returned unchanged.
     """
-    from .core.urdf import UrdfError
     from .params import HumanForceParams, MasterSimParams, NdobParams, SlaveSimParams, TtcParams
-    from .scenario import default_gains, robot_model
+    from .scenario import default_gains
 
     slave_robot = rig.slave_sim.robot
     if not is_urdf(slave_robot):
@@ -338,12 +387,8 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
                               'the load)')
         robot = node.robot if name == 'slave_sim' else _inherit(
             node.robot, slave_robot, keep_payload=name == 'master_sim')
-        key = f'{name}.robot'
-        try:
-            models[name] = robot_model(robot, urdf_file(robot, key), gravity=not (
-                name == 'master_sim' and rig.master_sim.gravity_compensation))
-        except UrdfError as exc:
-            raise ConfigError(f'{where}: {key}.{exc.key}: {exc}') from None
+        models[name] = _load_robot(robot, f'{name}.robot', where, gravity=not (
+            name == 'master_sim' and rig.master_sim.gravity_compensation))
         nodes[name] = dataclasses.replace(node, robot=robot)
     slave, master = models['slave_sim'], models['master_sim']
     n = slave.n

@@ -26,9 +26,8 @@ TIMING_MODES = ('lockstep', 'realtime')
 ACCEL_SOURCES = ('topic', 'differentiate', 'zero')
 #: ``robot.example``: URDFs from example-robot-data, and the paper's arm in config/urdf/.
 ROBOT_EXAMPLES = ('ur5', 'panda', 'so101', 'z1', 'double_pendulum', 'paper_two_link')
-#: ``size=_N``: an array with one value per joint (or per force component): the robot sets
-#: its length, and :mod:`teleop_ndob_ros.config` checks it against the model.
-_N = None
+#: Profile vectors: one value per component of the signal.
+PROFILE_VECTORS = ('offset', 'amplitude', 'omega_rad_s', 'phase_rad', 'final', 'noise_sigma')
 
 
 def _f(default: Any, description: str, **extra: Any) -> Any:
@@ -50,13 +49,13 @@ class ProfileParams:
     """
 
     kind: str = _f('paper', 'profile kind', choices=PROFILE_KINDS)
-    offset: tuple[float, ...] = _f((0.0, 0.0), 'constant part (N or N m)', size=_N)
+    offset: tuple[float, ...] = _f((0.0, 0.0), 'constant part (N or N m)', size=2)
     amplitude: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid/chirp amplitude (N or N m)',
-                                      size=_N)
+                                      size=2)
     omega_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid angular frequency (rad/s)',
-                                        size=_N, range=(0.0, 1e4))
-    phase_rad: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid phase (rad)', size=_N)
-    final: tuple[float, ...] = _f((0.0, 0.0), 'step: value after the step (N or N m)', size=_N)
+                                        size=2, range=(0.0, 1e4))
+    phase_rad: tuple[float, ...] = _f((0.0, 0.0), 'sinusoid phase (rad)', size=2)
+    final: tuple[float, ...] = _f((0.0, 0.0), 'step: value after the step (N or N m)', size=2)
     step_time_s: float = _f(1.0, 'step: time of the step (s)', range=(0.0, 1e6))
     rise_time_s: float = _f(0.0, 'step: ramp duration; 0 is an ideal step (s)',
                             range=(0.0, 1e6))
@@ -64,7 +63,7 @@ class ProfileParams:
     chirp_f1_hz: float = _f(1.0, 'chirp: end frequency (Hz)', range=(0.0, 1e3))
     chirp_duration_s: float = _f(60.0, 'chirp: sweep duration (s)', range=(1e-6, 1e6))
     noise_sigma: tuple[float, ...] = _f((0.0, 0.0), 'noise: RMS per component (N or N m)',
-                                        size=_N, range=(0.0, 1e6))
+                                        size=2, range=(0.0, 1e6))
     noise_cutoff_hz: float = _f(1.0, 'noise: band limit (Hz)', range=(1e-6, 1e3))
     noise_components: int = _f(32, 'noise: sinusoids per component', range=(1, 4096))
     seed: int = _f(0, 'noise: random seed', range=(0, 2**31 - 1))
@@ -83,12 +82,12 @@ class RobotParams:
     example: str = _f('', 'a shipped URDF instead of a path (example-robot-data, and the '
                       "paper's arm in config/urdf/)", choices=('', *ROBOT_EXAMPLES))
     joints: tuple[str, ...] = _f((), 'controlled joints in command order; empty: every joint '
-                                 'of the URDF', size=_N)
+                                 'of the URDF', size=None)
     locked_joints: tuple[str, ...] = _f((), 'joints held fixed (a gripper); every other '
                                         'uncontrolled joint is locked at its neutral value',
-                                        size=_N)
+                                        size=None)
     locked_values: tuple[float, ...] = _f((), 'value of each locked joint, within its URDF '
-                                          'limits (rad or m)', size=_N)
+                                          'limits (rad or m)', size=None)
     ee_frame: str = _f('', 'end-effector frame: forward kinematics, Jacobian, the human '
                        "force's point; empty: the URDF's last frame")
     task_axes: str = _f('xyz', 'rows of the end-effector position the human force acts on',
@@ -102,7 +101,7 @@ class RobotParams:
                                          'frame (m/s^2)', size=3, range=(-100.0, 100.0))
     friction_Nms_per_rad: tuple[float, ...] = _f(
         (), 'viscous friction per controlled joint; empty: the URDF dynamics damping '
-        '(N m s/rad)', size=_N, range=(0.0, 1e4))
+        '(N m s/rad)', size=None, range=(0.0, 1e4))
     angles: str = _f('relative', 'relative: URDF joint angles; absolute: link angles from the '
                      "base x axis (planar arms; the paper's coordinates)",
                      choices=('relative', 'absolute'))
@@ -117,9 +116,9 @@ class CommonParams:
                      'command arrived; realtime: every node on its own timer',
                      choices=TIMING_MODES)
     joints: tuple[str, ...] = _f(('joint1', 'joint2'), 'slave joint names, in command order',
-                                 size=_N)
+                                 size=2)
     master_joints: tuple[str, ...] = _f(('master_joint1', 'master_joint2'),
-                                        'master joint names', size=_N)
+                                        'master joint names', size=2)
     start_time_s: float = _f(1.0, 'sim time of sample 0 (s); > 0 so no stamp is ever zero',
                              range=(1e-3, 1e6))
     duration_s: float = _f(60.0, 'run length (s)', range=(1e-3, 1e6))
@@ -142,8 +141,8 @@ class MasterSimParams:
     robot: RobotParams = field(default_factory=RobotParams)
     gravity_compensation: bool = _f(True, "URDF master: its motors cancel g(q) (a leader "
                                     "arm's usual mode), so only the human force moves it")
-    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=_N)
-    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=_N)
+    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=2)
+    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=2)
     substeps: int = _f(1, 'RK4 steps per period', range=(1, 1000))
 
 
@@ -154,18 +153,18 @@ class SlaveSimParams:
 
     arm: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
     robot: RobotParams = field(default_factory=RobotParams)
-    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=_N)
-    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=_N)
+    q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=2)
+    qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=2)
     substeps: int = _f(1, 'RK4 steps per period', range=(1, 1000))
     disturbance: ProfileParams = field(default_factory=lambda: ProfileParams(kind='paper'))
     torque_limit_Nm: tuple[float, ...] = _f((1000.0, 1000.0),
                                             'saturation of the applied torque, per joint (N m)',
-                                            size=_N, range=(0.0, 1e6))
+                                            size=2, range=(0.0, 1e6))
     command_timeout_s: float = _f(0.05, 'realtime: no valid command for this long -> '
                                   'watchdog torque (s)', range=(1e-4, 60.0))
     watchdog_damping_Nms_per_rad: tuple[float, ...] = _f(
         (50.0, 50.0), 'watchdog torque = -damping * qdot, a brake; 0 gives zero torque '
-        '(N m s/rad)', size=_N, range=(0.0, 1e4))
+        '(N m s/rad)', size=2, range=(0.0, 1e4))
 
 
 @dataclass(frozen=True)
@@ -174,7 +173,7 @@ class NdobParams:
 
     L: tuple[float, ...] = _f((0.0, -1.0, 100.0, 10.0),
                               'observer gain L, row-major; -L must be Hurwitz (1/s)',
-                              size=_N, live=True)
+                              size=4, live=True)
     nominal: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
     robot: RobotParams = field(default_factory=RobotParams)
     gap_timeout_s: float = _f(0.05, 'samples further apart than this restart the observer '
@@ -188,9 +187,9 @@ class TtcParams:
     """``ttc``: the tracking controller (20) on the *nominal* slave model."""
 
     p1: tuple[float, ...] = _f((10.0, 0.0, 0.0, 10.0), 'velocity-error gain p1, row-major '
-                               '(1/s)', size=_N, live=True)
+                               '(1/s)', size=4, live=True)
     p2: tuple[float, ...] = _f((10.0, 0.0, 0.0, 10.0), 'position-error gain p2, row-major '
-                               '(1/s^2)', size=_N, live=True)
+                               '(1/s^2)', size=4, live=True)
     nominal: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
     robot: RobotParams = field(default_factory=RobotParams)
     use_observer: bool = _f(True, 'cancel the NDOB estimate (false: the paper without-'
@@ -202,11 +201,34 @@ class TtcParams:
                                 range=(0.01, 1e4))
     torque_limit_Nm: tuple[float, ...] = _f((1000.0, 1000.0),
                                             'clip of the commanded torque, per joint (N m)',
-                                            size=_N, range=(0.0, 1e6))
+                                            size=2, range=(0.0, 1e6))
     state_timeout_s: float = _f(0.1, 'realtime: stop commanding when master or slave state '
                                 'is older than this (s)', range=(1e-4, 60.0))
     max_state_norm: float = _f(1e4, 'a slave state norm |[q, qdot]| above this stops the '
                                'run', range=(1e-3, 1e12))
+
+
+#: Arrays whose length the robot sets, per section (``common`` or a node): ``'n'`` one value
+#: per joint, ``'n*n'`` an n x n matrix, ``'task'`` one per task axis of the human force. The
+#: sizes above are the paper arm's; :func:`teleop_ndob_ros.config.resolve` checks a URDF rig
+#: with :func:`robot_sizes`.
+PER_JOINT: dict[str, dict[str, str]] = {
+    'common': {'joints': 'n', 'master_joints': 'n'},
+    'human_force': {f'force.{f}': 'task' for f in PROFILE_VECTORS},
+    'master_sim': {'q0_rad': 'n', 'qd0_rad_s': 'n'},
+    'slave_sim': {'q0_rad': 'n', 'qd0_rad_s': 'n', 'torque_limit_Nm': 'n',
+                  'watchdog_damping_Nms_per_rad': 'n',
+                  **{f'disturbance.{f}': 'n' for f in PROFILE_VECTORS}},
+    'ndob': {'L': 'n*n'},
+    'ttc': {'p1': 'n*n', 'p2': 'n*n', 'torque_limit_Nm': 'n'},
+}
+
+
+def robot_sizes(section: str, n: int, task: int) -> dict[str, int]:
+    """``{dotted key: length}`` of :data:`PER_JOINT` for a robot of ``n`` joints and a human
+    force of ``task`` components, for :func:`from_flat`'s ``sizes``."""
+    by_kind = {'n': n, 'n*n': n * n, 'task': task}
+    return {k: by_kind[kind] for k, kind in PER_JOINT.get(section, {}).items()}
 
 
 NODE_PARAMS: dict[str, type] = {
@@ -343,12 +365,18 @@ def check_value(spec: FieldSpec, value: Any, where: str = '') -> Any:
     return v
 
 
-def from_flat(dc: type, values: dict[str, Any], where: str = '') -> Any:
+def from_flat(dc: type, values: dict[str, Any], where: str = '',
+              sizes: dict[str, int] | None = None) -> Any:
     """Build dataclass ``dc`` from ``{dotted name: value}``, defaults for missing keys.
 
+    :param sizes: array lengths that replace the fields' own (a URDF robot's, see
+        :func:`robot_sizes`).
     :raises ParamError: for an unknown key or a bad value, naming it.
     """
     specs = {s.name: s for s in flat_fields(dc)}
+    for key, size in (sizes or {}).items():
+        if key in specs:
+            specs[key] = dataclasses.replace(specs[key], size=size)
     for key in values:
         if key not in specs:
             raise ParamError(f'{where}{key}: unknown parameter; expected one of '

@@ -189,7 +189,7 @@ def test_a_ur5_section_resolves_with_the_robot_defaults(tmp_path: Path) -> None:
     ({'q0_rad': [0.0, 0.0, 4.0, 0.0, 0.0, 0.0]}, {},
      r'slave_sim\.q0_rad = .*outside the URDF position limits: elbow_joint = 4'),
     ({'disturbance.offset': [1.0, 2.0]}, {},
-     r'slave_sim\.disturbance\.offset = \[1\.0, 2\.0\]: expected 6 values'),
+     r'slave_sim\.disturbance\.offset: expected 6 values, got \[1\.0, 2\.0\]'),
 ])
 def test_bad_robot_sections_fail_naming_the_key(tmp_path: Path, slave: dict[str, object],
                                                nodes: dict[str, dict[str, object]],

@@ -70,6 +70,27 @@ def join_mat(A: Mat) -> FloatArray:
     return out
 
 
+def _unrolled(n: int, transpose: bool) -> Any:
+    # ``Σ_j A_ij v_j`` (or ``Σ_j A_ji v_j``) for a fixed n as one expression per row, summed
+    # left to right: the same operations in the same order as the loops below, 3x faster.
+    vs = ', '.join(f'v{j}' for j in range(n))
+    if transpose:
+        rows = ', '.join(' + '.join(f'A[{j}][{i}] * v{j}' for j in range(n))
+                         for i in range(n))
+        body = f'({rows},)'
+    else:
+        body = 'tuple([' + ' + '.join(f'r[{j}] * v{j}' for j in range(n)) + ' for r in A])'
+    src = f'def f(A, v):\n    {vs}, = v\n    return {body}\n'
+    scope: dict[str, Any] = {}
+    exec(src, scope)  # the source is built from integers only
+    return scope['f']
+
+
+# Square products for 3 <= n <= 8 joints (a UR5 has 6, a Panda 7).
+_MATVEC = {n: _unrolled(n, False) for n in range(3, 9)}
+_RMATVEC = {n: _unrolled(n, True) for n in range(3, 9)}
+
+
 # The n = 2 branches below are the general loops unrolled (same operations, same order):
 # this arithmetic runs tens of times per loop step, where a Python-level loop costs as much
 # as the arithmetic itself.
@@ -79,6 +100,9 @@ def matvec_c(A: Mat, v: Vec) -> Vec:
         (a00, a01), (a10, a11) = A
         v0, v1 = v
         return (a00 * v0 + a01 * v1, a10 * v0 + a11 * v1)
+    unrolled = _MATVEC.get(len(v))
+    if unrolled is not None and len(A[0]) == len(v):
+        return unrolled(A, v)  # type: ignore[no-any-return]
     out = []
     for row in A:
         acc = row[0] * v[0]
@@ -94,6 +118,9 @@ def rmatvec_c(A: Mat, v: Vec) -> Vec:
         (a00, a01), (a10, a11) = A
         v0, v1 = v
         return (a00 * v0 + a10 * v1, a01 * v0 + a11 * v1)
+    unrolled = _RMATVEC.get(len(v))
+    if unrolled is not None and len(A) == len(v) == len(A[0]):
+        return unrolled(A, v)  # type: ignore[no-any-return]
     out = []
     for i in range(len(A[0])):
         acc = A[0][i] * v[0]

@@ -150,8 +150,13 @@ class Sinusoid:
         self.phase = _arr(phase_rad)
         self._coeff_c = tuple(zip(*(split(c) for c in np.broadcast_arrays(
             self.offset, self.amplitude, self.omega, self.phase))))
+        # One arm (float coefficients): math.sin directly, the same call fn() would pick.
+        self._floats = all(isinstance(x, float) for c in self._coeff_c for x in c)
 
     def value_c(self, t: float) -> Vec:
+        if self._floats:
+            sin = math.sin
+            return tuple([o + a * sin(w * t + ph) for o, a, w, ph in self._coeff_c])
         out = []
         for o, a, w, ph in self._coeff_c:
             arg = w * t + ph

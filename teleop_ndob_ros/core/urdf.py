@@ -199,7 +199,12 @@ class UrdfArm:
         self._b_pin[self._perm] = b
         self._has_friction = bool(np.any(b != 0.0))
         self.task_axes = task_axes
-        self._rows = list(TASK_AXES[task_axes])
+        rows = TASK_AXES[task_axes]
+        # A slice where the rows are contiguous: a view, not a fancy-indexed copy.
+        self._rows: Any = (slice(rows[0], rows[-1] + 1) if rows == tuple(
+            range(rows[0], rows[-1] + 1)) else list(rows))
+        self._last_c: Vec | None = None
+        self._last_a: FloatArray | None = None
         lo, hi = self._position_limits(model)
         idx = np.array([model.joints[i].idx_q for i in range(1, model.njoints)])[self._perm]
         #: Limits of each controlled joint's own URDF coordinate (order of ``joints``);
@@ -320,6 +325,10 @@ class UrdfArm:
 
     def _fd1(self, q: FloatArray, qd: FloatArray, tau: FloatArray) -> FloatArray:
         pin = _pin()
+        if self._identity:  # the common case, kept short: it runs at every RK4 stage
+            if self._has_friction:
+                tau = tau - self._b_pin * qd
+            return np.array(pin.aba(self.model, self.data, q, qd, tau))
         th, thd = self._theta(q), self._theta(qd)
         tau_th = tau if self._identity else self._A_inv_T @ tau
         if self._has_friction:
@@ -330,12 +339,13 @@ class UrdfArm:
     def _map_c(self, f: Any, *comps: Vec) -> FloatArray:
         # Component form (see :mod:`.linalg`) to arrays: a tuple of floats is one arm, array
         # components a batch.
-        try:
-            arrs = [np.array(c, dtype=float) for c in comps]
-        except ValueError:  # floats mixed with batch arrays
-            arrs = []
-        if arrs and all(a.ndim == 1 for a in arrs):
-            return f(*arrs)  # type: ignore[no-any-return]
+        if all(type(c[0]) is float for c in comps):
+            try:
+                arrs = [np.array(c, dtype=float) for c in comps]
+            except ValueError:  # floats mixed with batch arrays
+                arrs = []
+            if arrs and all(a.ndim == 1 for a in arrs):
+                return f(*arrs)  # type: ignore[no-any-return]
         return self._map(f, *(join(c) for c in comps))
 
     def _vec_c(self, f: Any, *comps: Vec) -> Vec:
@@ -346,8 +356,28 @@ class UrdfArm:
         r = self._map_c(f, *comps)
         return tuple(map(tuple, r.tolist())) if r.ndim == 2 else split_mat(r)
 
+    def _arr1(self, c: Vec) -> FloatArray | None:
+        # One arm's components as an array, or None for a batch. Within a loop step the same
+        # tuple reaches several methods (the Jacobian and the dynamics of one RK4 stage, the
+        # observer and the controller of one sample): convert it once.
+        if c is self._last_c:
+            return self._last_a
+        if type(c[0]) is not float:
+            return None
+        try:
+            a = np.array(c, dtype=float)
+        except ValueError:  # floats mixed with batch arrays
+            return None
+        if a.ndim != 1:
+            return None
+        self._last_c, self._last_a = c, a
+        return a
+
     # Component forms: the loop (:func:`~teleop_ndob_ros.core.simulation.run_loop`) calls these.
     def mass_matrix_c(self, q: Vec) -> Mat:
+        a = self._arr1(q)
+        if a is not None:
+            return tuple(map(tuple, self._M1(a).tolist()))
         return self._mat_c(self._M1, q)
 
     def coriolis_c(self, q: Vec, qd: Vec) -> Vec:
@@ -360,18 +390,35 @@ class UrdfArm:
         return self._vec_c(lambda a: self._to_q(self._g1(a)), q)
 
     def mdot_qd_c(self, q: Vec, qd: Vec) -> Vec:
+        a, b = self._arr1(q), self._arr1(qd)
+        if a is not None and b is not None:
+            return tuple(self._mdot_qd1(a, b).tolist())
         return self._vec_c(self._mdot_qd1, q, qd)
 
     def bias_c(self, q: Vec, qd: Vec) -> Vec:
+        a, b = self._arr1(q), self._arr1(qd)
+        if a is not None and b is not None:
+            return tuple(self._bias1(a, b).tolist())
         return self._vec_c(self._bias1, q, qd)
 
     def forward_dynamics_c(self, q: Vec, qd: Vec, tau: Vec) -> Vec:
+        a, b = self._arr1(q), self._arr1(qd)
+        if a is not None and b is not None and type(tau[0]) is float:
+            try:
+                t = np.array(tau, dtype=float)
+            except ValueError:
+                t = None
+            if t is not None and t.ndim == 1:
+                return tuple(self._fd1(a, b, t).tolist())
         return self._vec_c(self._fd1, q, qd, tau)
 
     def forward_kinematics_c(self, q: Vec) -> Vec:
         return self._vec_c(self._fk1, q)
 
     def jacobian_c(self, q: Vec) -> Mat:
+        a = self._arr1(q)
+        if a is not None:
+            return tuple(map(tuple, self._jacobian1(a).tolist()))
         return self._mat_c(self._jacobian1, q)
 
     def _placement1(self, q: FloatArray) -> Any:
@@ -386,7 +433,7 @@ class UrdfArm:
         pin = _pin()
         J = pin.computeFrameJacobian(self.model, self.data, self._theta(q), self._ee,
                                      pin.LOCAL_WORLD_ALIGNED)[self._rows]
-        return J if self._identity else J @ self.A
+        return J.copy() if self._identity else J @ self.A
 
     # -- the RobotModel interface (any leading batch shape) --------------------------------
     def _map(self, f: Any, *args: object) -> FloatArray:

@@ -241,3 +241,25 @@ def test_ur5_payload_scenario_is_physically_sensible() -> None:
     tool_error = np.linalg.norm(slave.forward_kinematics(res.q[after])
                                 - slave.forward_kinematics(res.q_m[after]), axis=-1)
     assert np.max(tool_error) < 5e-3
+
+
+def test_component_products_for_n_joints_equal_the_loop() -> None:
+    # The unrolled products (core/linalg.py) against a plain left-to-right sum, bit for bit,
+    # for square and Jacobian shapes, one arm and a batch.
+    from functools import reduce
+
+    from teleop_ndob_ros.core.linalg import matvec_c, rmatvec_c, split, split_mat
+
+    def dot(row: tuple[float, ...], v: tuple[float, ...]) -> float:
+        return reduce(lambda acc, ax: acc + ax[0] * ax[1], zip(row[1:], v[1:]), row[0] * v[0])
+
+    rng = np.random.default_rng(0)
+    for rows, cols in ((3, 6), (6, 6), (7, 7), (2, 7), (9, 9)):
+        A = rng.standard_normal((rows, cols))
+        v, w = split(rng.standard_normal(cols)), split(rng.standard_normal(rows))
+        assert matvec_c(split_mat(A), v) == tuple(dot(r, v) for r in split_mat(A))
+        assert rmatvec_c(split_mat(A), w) == tuple(dot(r, w) for r in split_mat(A.T.copy()))
+        Ab, vb = rng.standard_normal((3, rows, cols)), rng.standard_normal((3, cols))
+        batch = np.stack(matvec_c(split_mat(Ab), split(vb)), axis=-1)
+        for i in range(3):
+            assert tuple(batch[i]) == matvec_c(split_mat(Ab[i]), split(vb[i]))

@@ -54,8 +54,8 @@ def split_mat(A: FloatArray) -> Mat:
     """Array ``(..., n, n)`` -> component form (rows of components)."""
     if A.ndim == 2:
         return tuple(tuple(row) for row in A.tolist())
-    n = A.shape[-1]
-    return tuple(tuple(A[..., i, j] for j in range(n)) for i in range(n))
+    rows, cols = A.shape[-2:]
+    return tuple(tuple(A[..., i, j] for j in range(cols)) for i in range(rows))
 
 
 def join_mat(A: Mat) -> FloatArray:
@@ -70,25 +70,29 @@ def join_mat(A: Mat) -> FloatArray:
     return out
 
 
-def _unrolled(n: int, transpose: bool) -> Any:
-    # ``Σ_j A_ij v_j`` (or ``Σ_j A_ji v_j``) for a fixed n as one expression per row, summed
-    # left to right: the same operations in the same order as the loops below, 3x faster.
-    vs = ', '.join(f'v{j}' for j in range(n))
+def _unrolled(rows: int, cols: int, transpose: bool) -> Any:
+    # ``A v`` (or ``Aᵀ v``) for an ``rows x cols`` matrix as one expression per output,
+    # summed left to right: the same operations in the same order as the loops below, ~3x
+    # faster. Generated from the two integers only.
+    k = rows if transpose else cols
+    vs = ', '.join(f'v{j}' for j in range(k))
     if transpose:
-        rows = ', '.join(' + '.join(f'A[{j}][{i}] * v{j}' for j in range(n))
-                         for i in range(n))
-        body = f'({rows},)'
+        outs = ', '.join(' + '.join(f'A[{j}][{i}] * v{j}' for j in range(rows))
+                         for i in range(cols))
+        body = f'({outs},)'
     else:
-        body = 'tuple([' + ' + '.join(f'r[{j}] * v{j}' for j in range(n)) + ' for r in A])'
-    src = f'def f(A, v):\n    {vs}, = v\n    return {body}\n'
+        body = 'tuple([' + ' + '.join(f'r[{j}] * v{j}' for j in range(cols)) + ' for r in A])'
     scope: dict[str, Any] = {}
-    exec(src, scope)  # the source is built from integers only
+    exec(f'def f(A, v):\n    {vs}, = v\n    return {body}\n', scope)
     return scope['f']
 
 
-# Square products for 3 <= n <= 8 joints (a UR5 has 6, a Panda 7).
-_MATVEC = {n: _unrolled(n, False) for n in range(3, 9)}
-_RMATVEC = {n: _unrolled(n, True) for n in range(3, 9)}
+#: Products for matrices of 2 to 8 rows and columns beyond 2x2 (a UR5 has 6 joints, a
+#: Panda 7; a Jacobian has 2 or 3 rows).
+_MATVEC = {(r, c): _unrolled(r, c, False) for r in range(2, 9) for c in range(2, 9)
+           if (r, c) != (2, 2)}
+_RMATVEC = {(r, c): _unrolled(r, c, True) for r in range(2, 9) for c in range(2, 9)
+            if (r, c) != (2, 2)}
 
 
 # The n = 2 branches below are the general loops unrolled (same operations, same order):
@@ -96,11 +100,11 @@ _RMATVEC = {n: _unrolled(n, True) for n in range(3, 9)}
 # as the arithmetic itself.
 def matvec_c(A: Mat, v: Vec) -> Vec:
     """``A v`` in component form: ``Σ_j A_ij v_j``, summed in the order j = 0, 1, …"""
-    if len(v) == 2:
+    if len(v) == 2 and len(A) == 2:
         (a00, a01), (a10, a11) = A
         v0, v1 = v
         return (a00 * v0 + a01 * v1, a10 * v0 + a11 * v1)
-    unrolled = _MATVEC.get(len(v))
+    unrolled = _MATVEC.get((len(A), len(v)))
     if unrolled is not None and len(A[0]) == len(v):
         return unrolled(A, v)  # type: ignore[no-any-return]
     out = []
@@ -118,8 +122,8 @@ def rmatvec_c(A: Mat, v: Vec) -> Vec:
         (a00, a01), (a10, a11) = A
         v0, v1 = v
         return (a00 * v0 + a10 * v1, a01 * v0 + a11 * v1)
-    unrolled = _RMATVEC.get(len(v))
-    if unrolled is not None and len(A) == len(v) == len(A[0]):
+    unrolled = _RMATVEC.get((len(A), len(A[0])))
+    if unrolled is not None and len(A) == len(v):
         return unrolled(A, v)  # type: ignore[no-any-return]
     out = []
     for i in range(len(A[0])):

@@ -165,12 +165,12 @@ ttc:
     robot.payload_kg: 30.0       # a point mass at frame `tip`, as (41)-(43)
 
 # A UR5 carrying a 5 kg tool at tool0, in gravity, elbow up. A sinusoidal load on the shoulder
-# and the elbow; the operator draws a circle of about 10 cm at the tool with a rotating
+# and the elbow; the operator draws a loop of about 9 cm radius at the tool with a rotating
 # horizontal force on a gravity-compensated, damped leader (see docs/robots.md for the choice).
 /scenario/ur5_payload/all:
   ros__parameters:
-    duration_s: 30.0
-    t_from_s: 5.0
+    duration_s: 10.0             # one turn of the operator's hand
+    t_from_s: 2.0
 /scenario/ur5_payload/slave_sim:
   ros__parameters:
     robot.example: ur5
@@ -199,9 +199,9 @@ ttc:
     p2: [100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 100.0]
 /scenario/ur5_payload/human_force:
   ros__parameters:
-    force.kind: sinusoid           # F = F0 [-sin(w t), cos(w t), 0] N, one turn per 10 s
+    force.kind: sinusoid           # F = [-2 sin(w t), 0.75 cos(w t), 0] N, one turn in 10 s
     force.offset: [0.0, 0.0, 0.0]
-    force.amplitude: [2.4, 0.9, 0.0]
+    force.amplitude: [2.0, 0.75, 0.0]
     force.omega_rad_s: [0.6283185307179586, 0.6283185307179586, 0.0]
     force.phase_rad: [3.141592653589793, 1.5707963267948966, 0.0]
 

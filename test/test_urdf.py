@@ -225,22 +225,29 @@ def test_simulate_cli_runs_the_ur5_scenario(capsys: pytest.CaptureFixture[str]) 
     assert out['estimation_norm_max'] is not None
 
 
-def test_ur5_payload_scenario_is_physically_sensible() -> None:
-    # Torques within the UR5's effort limits after the transient, joints within their limits,
-    # velocities within theirs, tracking at the millimetre scale at the tool.
-    rig = load_rig(scenario='ur5_payload', overrides={'common': {'duration_s': 6.0,
-                                                                 't_from_s': 1.0}})
+@pytest.mark.parametrize(('scenario', 'duration_s', 'tool_error_m'), [
+    ('ur5_payload', 6.0, 5e-3), ('double_pendulum_gravity', 8.0, 1e-2)])
+def test_urdf_scenarios_are_physically_sensible(scenario: str, duration_s: float,
+                                                tool_error_m: float) -> None:
+    # Torques within the effort limits (the URDF's, or the config's where the URDF has none)
+    # after the transient, joints and velocities within their limits, the slave's tool
+    # within millimetres of the master's.
+    rig = load_rig(scenario=scenario, overrides={'common': {'duration_s': duration_s,
+                                                            't_from_s': 1.0}})
     res = simulate_discrete(loop_setup(rig))
     slave = rig_models(rig)['slave_sim']
     assert isinstance(slave, UrdfArm)
+    limit = np.minimum(slave.effort_limit, rig.slave_sim.torque_limit_Nm)
     after = res.t >= 1.0
-    assert np.all(np.abs(res.tau[after]) <= 0.8 * slave.effort_limit)
+    assert np.all(np.abs(res.tau[after]) <= 0.8 * limit)
     theta = slave.joint_angles(res.q)
     assert np.all((theta >= slave.lower_limit) & (theta <= slave.upper_limit))
     assert np.all(np.abs(res.qd) <= slave.velocity_limit)
     tool_error = np.linalg.norm(slave.forward_kinematics(res.q[after])
                                 - slave.forward_kinematics(res.q_m[after]), axis=-1)
-    assert np.max(tool_error) < 5e-3
+    assert np.max(tool_error) < tool_error_m
+    moved = np.ptp(slave.forward_kinematics(res.q_m), axis=0)
+    assert np.max(moved) > 0.05  # the operator did move the leader
 
 
 def test_component_products_for_n_joints_equal_the_loop() -> None:

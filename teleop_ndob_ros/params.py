@@ -82,7 +82,7 @@ class RobotParams:
     example: str = _f('', 'a shipped URDF instead of a path (example-robot-data, and the '
                       "paper's arm in config/urdf/)", choices=('', *ROBOT_EXAMPLES))
     joints: tuple[str, ...] = _f((), 'controlled joints in command order; empty: every joint '
-                                 'of the URDF', size=None)
+                                 'of the URDF not locked', size=None)
     locked_joints: tuple[str, ...] = _f((), 'joints held fixed (a gripper); every other '
                                         'uncontrolled joint is locked at its neutral value',
                                         size=None)

@@ -270,3 +270,23 @@ def test_component_products_for_n_joints_equal_the_loop() -> None:
         batch = np.stack(matvec_c(split_mat(Ab), split(vb)), axis=-1)
         for i in range(3):
             assert tuple(batch[i]) == matvec_c(split_mat(Ab[i]), split(vb[i]))
+
+
+def test_a_locked_joint_is_the_full_model_held_at_its_value() -> None:
+    # The SO-101 with its gripper locked at 0.3 rad (reduced model) against the full
+    # 6-joint model at the same gripper angle, gripper at rest: the arm block of M, and the
+    # bias, equal; robot.joints defaults to every joint that is not locked.
+    path = urdf_file(RobotParams(example='so101'))
+    arm = UrdfArm(path, locked={'gripper': 0.3})
+    full = UrdfArm(path)
+    assert arm.joint_names == full.joint_names[:5] and arm.ee_frame == full.ee_frame
+    for q in arm.sample_configurations(5, seed=3):
+        qf = np.append(q, 0.3)
+        qd = np.linspace(-1.0, 1.0, 5)
+        assert_allclose(arm.mass_matrix(q), full.mass_matrix(qf)[:5, :5], atol=1e-12)
+        assert_allclose(arm.bias(q, qd), full.bias(qf, np.append(qd, 0.0))[:5], atol=1e-12)
+        assert_allclose(arm.forward_kinematics(q), full.forward_kinematics(qf), atol=1e-12)
+    with pytest.raises(UrdfError, match=r"locked joint 'gripper' = 3\.0: expected a value "
+                                         r'within its limits') as info:
+        UrdfArm(path, locked={'gripper': 3.0})
+    assert info.value.key == 'locked_values'

@@ -62,7 +62,8 @@ class UrdfArm:
     """A serial arm from a URDF, with Pinocchio's algorithms (see the module docstring).
 
     :param path: the URDF file.
-    :param joints: controlled joints, in the order of ``q``; None: every joint of the URDF.
+    :param joints: controlled joints, in the order of ``q``; None: every joint of the URDF
+        that is not in ``locked``.
     :param locked: value (rad or m) per locked joint; a joint neither controlled nor listed is
         locked at Pinocchio's neutral configuration. Each value must be within the joint's
         limits.
@@ -105,7 +106,9 @@ class UrdfArm:
                     f'{self.path}: joint {full.names[i]!r} ({j.shortname()}) has nq = {j.nq}, '
                     f'nv = {j.nv}; expected 1-DoF revolute or prismatic joints (a continuous '
                     'joint has nq = 2: lock it, or make it revolute with limits)')
-        controlled = list(names) if joints is None else list(joints)
+        locked = dict(locked or {})
+        controlled = ([j for j in names if j not in locked] if joints is None
+                      else list(joints))
         if not controlled:
             raise UrdfError(f'{self.path}: joints: expected at least one joint, got none',
                             'joints')
@@ -115,7 +118,6 @@ class UrdfArm:
                                 f'are {names}', 'joints')
         if len(set(controlled)) != len(controlled):
             raise UrdfError(f'joints: expected distinct names, got {controlled}', 'joints')
-        locked = dict(locked or {})
         for name in locked:
             if name not in names:
                 raise UrdfError(f'{self.path}: locked joint {name!r} is not in the URDF; its '

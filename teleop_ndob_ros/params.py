@@ -24,6 +24,10 @@ NODE_NAMES = ('human_force', 'master_sim', 'slave_sim', 'ndob', 'ttc')
 PROFILE_KINDS = ('paper', 'constant', 'step', 'sinusoid', 'chirp', 'noise')
 TIMING_MODES = ('lockstep', 'realtime')
 ACCEL_SOURCES = ('topic', 'differentiate', 'zero')
+#: ``robot.example``: URDFs from example-robot-data, and the paper's arm in config/urdf/.
+ROBOT_EXAMPLES = ('ur5', 'panda', 'so101', 'z1', 'double_pendulum', 'paper_two_link')
+#: Profile vectors: one value per component of the signal.
+PROFILE_VECTORS = ('offset', 'amplitude', 'omega_rad_s', 'phase_rad', 'final', 'noise_sigma')
 
 
 def _f(default: Any, description: str, **extra: Any) -> Any:
@@ -66,6 +70,44 @@ class ProfileParams:
 
 
 @dataclass(frozen=True)
+class RobotParams:
+    """A serial arm from a URDF (:class:`teleop_ndob_ros.core.urdf.UrdfArm`, Pinocchio).
+
+    Empty ``urdf`` and ``example``: the analytic two-link arm of ``arm.*`` / ``nominal.*``.
+    On ``master_sim``, ``ndob`` and ``ttc``, keys left at their defaults are taken from
+    ``slave_sim``'s robot (the master's payload excepted): one URDF for the whole rig.
+    """
+
+    urdf: str = _f('', 'URDF file of the arm; empty: robot.example or the analytic arm')
+    example: str = _f('', 'a shipped URDF instead of a path (example-robot-data, and the '
+                      "paper's arm in config/urdf/)", choices=('', *ROBOT_EXAMPLES))
+    joints: tuple[str, ...] = _f((), 'controlled joints in command order; empty: every joint '
+                                 'of the URDF not locked', size=None)
+    locked_joints: tuple[str, ...] = _f((), 'joints held fixed (a gripper); every other '
+                                        'uncontrolled joint is locked at its neutral value',
+                                        size=None)
+    locked_values: tuple[float, ...] = _f((), 'value of each locked joint, within its URDF '
+                                          'limits (rad or m)', size=None)
+    ee_frame: str = _f('', 'end-effector frame: forward kinematics, Jacobian, the human '
+                       "force's point; empty: the URDF's last frame")
+    task_axes: str = _f('xyz', 'rows of the end-effector position the human force acts on',
+                        choices=('xyz', 'xy', 'xz', 'yz'))
+    payload_kg: float = _f(0.0, 'point mass rigidly attached at payload_frame',
+                           range=(0.0, 1e4))
+    payload_frame: str = _f('', 'frame carrying the payload; empty: ee_frame')
+    payload_offset_m: tuple[float, ...] = _f((0.0, 0.0, 0.0), 'payload position in that '
+                                             'frame (m)', size=3, range=(-10.0, 10.0))
+    gravity_mps2: tuple[float, ...] = _f((0.0, 0.0, -9.81), "gravity in the URDF's world "
+                                         'frame (m/s^2)', size=3, range=(-100.0, 100.0))
+    friction_Nms_per_rad: tuple[float, ...] = _f(
+        (), 'viscous friction per controlled joint; empty: the URDF dynamics damping '
+        '(N m s/rad)', size=None, range=(0.0, 1e4))
+    angles: str = _f('relative', 'relative: URDF joint angles; absolute: link angles from the '
+                     "base x axis (planar arms; the paper's coordinates)",
+                     choices=('relative', 'absolute'))
+
+
+@dataclass(frozen=True)
 class CommonParams:
     """Values every node shares: the ``/**`` section of the YAML."""
 
@@ -97,6 +139,9 @@ class MasterSimParams:
     """``master_sim``: the master arm, driven by ``J^T F_H`` (no motor torque)."""
 
     arm: TwoLinkParams = field(default_factory=TwoLinkParams)
+    robot: RobotParams = field(default_factory=RobotParams)
+    gravity_compensation: bool = _f(True, "URDF master: its motors cancel g(q) (a leader "
+                                    "arm's usual mode), so only the human force moves it")
     q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=2)
     qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=2)
     substeps: int = _f(1, 'RK4 steps per period', range=(1, 1000))
@@ -117,6 +162,7 @@ class SlaveSimParams:
     a real driver must also have (saturation, command watchdog)."""
 
     arm: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
+    robot: RobotParams = field(default_factory=RobotParams)
     q0_rad: tuple[float, ...] = _f((0.0, math.pi / 2), 'initial joint angles (rad)', size=2)
     qd0_rad_s: tuple[float, ...] = _f((0.0, 0.0), 'initial joint velocities (rad/s)', size=2)
     substeps: int = _f(1, 'RK4 steps per period', range=(1, 1000))
@@ -139,6 +185,7 @@ class NdobParams:
                               'observer gain L, row-major; -L must be Hurwitz (1/s)',
                               size=4, live=True)
     nominal: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
+    robot: RobotParams = field(default_factory=RobotParams)
     gap_timeout_s: float = _f(0.05, 'samples further apart than this restart the observer '
                               'from the current state (s)', range=(1e-4, 60.0))
     max_estimate_Nm: float = _f(1e5, 'an estimate norm above this stops the run (N m)',
@@ -154,6 +201,7 @@ class TtcParams:
     p2: tuple[float, ...] = _f((10.0, 0.0, 0.0, 10.0), 'position-error gain p2, row-major '
                                '(1/s^2)', size=4, live=True)
     nominal: TwoLinkParams = field(default_factory=lambda: TwoLinkParams(payload_kg=30.0))
+    robot: RobotParams = field(default_factory=RobotParams)
     use_observer: bool = _f(True, 'cancel the NDOB estimate (false: the paper without-'
                             'observer case, d_hat = 0)')
     master_acceleration_source: str = _f(
@@ -168,6 +216,29 @@ class TtcParams:
                                 'is older than this (s)', range=(1e-4, 60.0))
     max_state_norm: float = _f(1e4, 'a slave state norm |[q, qdot]| above this stops the '
                                'run', range=(1e-3, 1e12))
+
+
+#: Arrays whose length the robot sets, per section (``common`` or a node): ``'n'`` one value
+#: per joint, ``'n*n'`` an n x n matrix, ``'task'`` one per task axis of the human force. The
+#: sizes above are the paper arm's; :func:`teleop_ndob_ros.config.resolve` checks a URDF rig
+#: with :func:`robot_sizes`.
+PER_JOINT: dict[str, dict[str, str]] = {
+    'common': {'joints': 'n', 'master_joints': 'n'},
+    'human_force': {f'force.{f}': 'task' for f in PROFILE_VECTORS},
+    'master_sim': {'q0_rad': 'n', 'qd0_rad_s': 'n'},
+    'slave_sim': {'q0_rad': 'n', 'qd0_rad_s': 'n', 'torque_limit_Nm': 'n',
+                  'watchdog_damping_Nms_per_rad': 'n',
+                  **{f'disturbance.{f}': 'n' for f in PROFILE_VECTORS}},
+    'ndob': {'L': 'n*n'},
+    'ttc': {'p1': 'n*n', 'p2': 'n*n', 'torque_limit_Nm': 'n'},
+}
+
+
+def robot_sizes(section: str, n: int, task: int) -> dict[str, int]:
+    """``{dotted key: length}`` of :data:`PER_JOINT` for a robot of ``n`` joints and a human
+    force of ``task`` components, for :func:`from_flat`'s ``sizes``."""
+    by_kind = {'n': n, 'n*n': n * n, 'task': task}
+    return {k: by_kind[kind] for k, kind in PER_JOINT.get(section, {}).items()}
 
 
 NODE_PARAMS: dict[str, type] = {
@@ -304,12 +375,18 @@ def check_value(spec: FieldSpec, value: Any, where: str = '') -> Any:
     return v
 
 
-def from_flat(dc: type, values: dict[str, Any], where: str = '') -> Any:
+def from_flat(dc: type, values: dict[str, Any], where: str = '',
+              sizes: dict[str, int] | None = None) -> Any:
     """Build dataclass ``dc`` from ``{dotted name: value}``, defaults for missing keys.
 
+    :param sizes: array lengths that replace the fields' own (a URDF robot's, see
+        :func:`robot_sizes`).
     :raises ParamError: for an unknown key or a bad value, naming it.
     """
     specs = {s.name: s for s in flat_fields(dc)}
+    for key, size in (sizes or {}).items():
+        if key in specs:
+            specs[key] = dataclasses.replace(specs[key], size=size)
     for key in values:
         if key not in specs:
             raise ParamError(f'{where}{key}: unknown parameter; expected one of '

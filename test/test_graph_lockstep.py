@@ -5,6 +5,7 @@ driver that is not slave_sim."""
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -50,11 +51,16 @@ def _check_against_offline(bag: Path, res: SimResult) -> None:
         np.testing.assert_allclose(cmd, res.tau, rtol=0, atol=1e-6)
 
 
+#: the rig's message tags (nodes/auth.py): keyed by a per-run key, so they differ per run.
+_TAG = re.compile(rb'(tg1:(?:[0-9]{20}:)?)[0-9a-f]{32}')
+
+
 def _payloads(bag: Path) -> dict[str, list[bytes]]:
+    """Every message's bytes, with the tag's digest zeroed (its stamp kept)."""
     with BagReader(bag) as r:
         out: dict[str, list[bytes]] = {}
         for m in r.messages(DATA_TOPICS):
-            out.setdefault(m.topic, []).append(m.data)
+            out.setdefault(m.topic, []).append(_TAG.sub(lambda g: g[1] + b'0' * 32, m.data))
         return out
 
 

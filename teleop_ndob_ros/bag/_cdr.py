@@ -38,12 +38,18 @@ class Layout:
     :param arrays: (offset, count) of each float64 array, in field order.
     :param strings: the string fields decoded (frame_id, names / dim labels).
     :param stamp: True if bytes 4..12 are a stamp (varying, not structural).
+    :param free: (offset, length) of string contents that vary per message without changing
+        the layout: ``frame_id``, the dimension labels (the rig's authentication tags, of
+        fixed length, live there: nodes/auth.py).
+    :param n_free: how many leading ``strings`` those are.
     """
 
     length: int
     arrays: tuple[tuple[int, int], ...]
     strings: tuple[str, ...]
     stamp: bool
+    free: tuple[tuple[int, int], ...] = ()
+    n_free: int = 0
 
 
 class _BadCdrError(Exception):
@@ -90,6 +96,7 @@ def joint_state_layout(buf: bytes) -> Layout:
         _check_header(buf)
         pos = 12  # after the header stamp
         frame_id, pos = _string(buf, pos)
+        free = ((16, pos - 17),)  # the content, without length and NUL
         pos = _align(pos, 4)
         (n_names,) = _U32.unpack_from(buf, pos)
         pos += 4
@@ -107,7 +114,7 @@ def joint_state_layout(buf: bytes) -> Layout:
         raise _BadCdrError from None
     if pos != len(buf):
         raise _BadCdrError
-    return Layout(len(buf), tuple(arrays), (frame_id, *names), True)
+    return Layout(len(buf), tuple(arrays), (frame_id, *names), True, free, 1)
 
 
 def float64_array_layout(buf: bytes) -> Layout:
@@ -120,9 +127,12 @@ def float64_array_layout(buf: bytes) -> Layout:
         if n_dims > len(buf):
             raise _BadCdrError
         labels = []
+        free = []
         for _ in range(n_dims):
+            start = _align(pos, 4) + 4
             label, pos = _string(buf, pos)
             labels.append(label)
+            free.append((start, pos - start - 1))
             pos = _align(pos, 4) + 8  # size, stride
         pos = _align(pos, 4) + 4  # data_offset
         off, n, pos = _f64_seq(buf, pos)
@@ -130,7 +140,7 @@ def float64_array_layout(buf: bytes) -> Layout:
         raise _BadCdrError from None
     if pos > len(buf):
         raise _BadCdrError
-    return Layout(len(buf), ((off, n),), tuple(labels), False)
+    return Layout(len(buf), ((off, n),), tuple(labels), False, tuple(free), len(labels))
 
 
 def _gather(mat_src: U8Array, starts: I64Array, length: int) -> U8Array:
@@ -180,6 +190,8 @@ def decode_columns(
         structural[4:12] = False
     for off, n in ref.arrays:
         structural[off:off + 8 * n] = False
+    for off, n in ref.free:
+        structural[off:off + n] = False
     ref_struct = np.frombuffer(ref_bytes, dtype=np.uint8)[structural]
     outs = [np.empty((total, n), dtype=np.float64) for _off, n in ref.arrays]
     stamps = np.zeros(total, dtype=np.int64)
@@ -214,12 +226,12 @@ def decode_columns(
             except _BadCdrError:
                 msg = f'topic {topic}: message {row + i} is not a valid {kind.replace("_", " ")}'
                 raise ColumnarLayoutError(msg) from None
-            if lay.strings[ref.stamp:] != ref.strings[ref.stamp:] or \
+            if lay.strings[lay.n_free:] != ref.strings[ref.n_free:] or \
                     [c for _o, c in lay.arrays] != [c for _o, c in ref.arrays]:
                 what = 'joint names or array sizes' if ref.stamp else 'dimensions or data size'
                 msg = (f'topic {topic}: {what} change at message {row + i} '
-                       f'({list(lay.strings[ref.stamp:])}, sizes {[c for _o, c in lay.arrays]}'
-                       f' vs {list(ref.strings[ref.stamp:])}, sizes '
+                       f'({list(lay.strings[lay.n_free:])}, sizes {[c for _o, c in lay.arrays]}'
+                       f' vs {list(ref.strings[ref.n_free:])}, sizes '
                        f'{[c for _o, c in ref.arrays]}); read it with messages() instead')
                 raise ColumnarLayoutError(msg)
             for out, (off, cnt) in zip(outs, lay.arrays):

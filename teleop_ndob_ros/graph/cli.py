@@ -43,6 +43,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    f'(default {GRAPH_TIMEOUT_S:g} s)')
     p.add_argument('--allow-restart', action='store_true',
                    help='a node process that exits is reported, not fatal: restart it by hand')
+    p.add_argument('--allow-external-commanders', action='store_true',
+                   help='accept commands, master states and estimates from publishers '
+                   'outside the rig (untagged; see docs/security.md)')
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
 
 
@@ -68,6 +71,7 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             executor=args.executor, step_timeout_s=args.step_timeout,
             graph_timeout_s=args.graph_timeout, allow_restart=args.allow_restart,
             t_from_s=args.t_from, quiet=args.quiet,
+            allow_external_commanders=args.allow_external_commanders,
             argv=argv if argv is not None else ['teleop-ndob', *sys.argv[1:]])
     except RunError as exc:
         raise CliError(str(exc)) from None

@@ -3,7 +3,10 @@
 **Lockstep.** ``/clock`` carries the stamp of sample ``k = 0 … N``
 (``start_time_ns + k period_ns``, ``N = round(duration / period)``). Sample ``k + 1`` is
 published from the callback of the ``k``-th command on ``slave/effort_controller/commands``,
-so the graph runs as fast as its slowest hop and every run is the same run. The coordinator
+so the graph runs as fast as its slowest hop and every run is the same run. With the run's
+key (:mod:`~teleop_ndob_ros.nodes.auth`) only the command the rig's ttc tagged for the
+current step (stamp ``t_k``) counts: an outsider's message on the topic never advances the
+clock, it is counted in :attr:`CoordinatorNode.rejected` by reason. The coordinator
 never waits blocking: :meth:`CoordinatorNode.stalled` tells the runner, on wall time, that a
 step has taken longer than the step timeout; :func:`blame` then names the node that did not
 answer from per-topic message counts in data-flow order (the first topic whose count did not
@@ -30,6 +33,8 @@ from std_msgs.msg import Float64MultiArray
 
 from .. import topics
 from ..core.plant import period_ns_for
+from ..nodes.auth import Signer, Verifier
+from ..nodes.convert import BadInputError, parse_float64_multiarray
 from ..nodes.qos import pub_qos, sub_qos
 from ..params import RigParams
 
@@ -98,12 +103,15 @@ class CoordinatorNode(Node):
         reader queue.
     :param gate_estimate: lockstep without the observer in the loop: a step also waits for
         ``ndob``'s estimate (False when no ndob runs).
+    :param signer: the run's key: a lockstep step advances only on the command tagged
+        for it; None counts every message on the command topic.
     :param node_kwargs: passed to ``rclpy.node.Node`` (``context``, ``namespace``).
     """
 
     def __init__(self, rig: RigParams, *, node_name: str = 'coordinator',
                  recorded: Callable[[], int] | None = None, max_lag: int = MAX_LAG_STEPS,
-                 gate_estimate: bool = True, **node_kwargs: Any) -> None:
+                 gate_estimate: bool = True, signer: Signer | None = None,
+                 **node_kwargs: Any) -> None:
         super().__init__(node_name, start_parameter_services=False, **node_kwargs)
         c = rig.common
         self.lockstep = c.timing == 'lockstep'
@@ -112,7 +120,11 @@ class CoordinatorNode(Node):
         self.N = int(round(c.duration_s * NS / self.period_ns))
         self.duration_s = c.duration_s
         self.k = -1                 # the last /clock sample published (lockstep)
-        self.commands = 0           # commands received
+        self.commands = 0           # commands received (the rig's, with a signer)
+        #: messages on the command topic that did not count, by reason
+        self.rejected: dict[str, int] = {}
+        self._verifier = None if signer is None else Verifier(
+            signer, topics.SLAVE_COMMAND.name)
         self.done = False
         #: done when the run is over: the runner spins the executor until it completes
         self.done_future: Future = Future()
@@ -196,9 +208,27 @@ class CoordinatorNode(Node):
         self.estimates += 1
         self._maybe_advance()
 
-    def _on_command(self, _data: bytes) -> None:
+    def _on_command(self, data: bytes) -> None:
+        if self._verifier is not None and not self._authentic_step(data):
+            return
         self.commands += 1
         self._maybe_advance()
+
+    def _authentic_step(self, data: bytes) -> bool:
+        """Lockstep: ``data`` is the rig's command for the current step (a counted
+        rejection otherwise). In realtime every tagged command counts."""
+        assert self._verifier is not None
+        try:
+            labels, values = parse_float64_multiarray(data)
+            stamp = self._verifier.check_array(labels, values)
+        except BadInputError as exc:
+            self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
+            return False
+        if self.lockstep and stamp != self.start_ns + self.k * self.period_ns:
+            self.rejected['not_this_step'] = self.rejected.get('not_this_step', 0) + 1
+            return False
+        self._verifier.accept(stamp)
+        return True
 
     def _maybe_advance(self) -> None:
         # Command k (the k+1-th) completes step k. When the estimate is gated, so must the

@@ -548,7 +548,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
               overwrite: bool = False, executor: str = 'events',
               step_timeout_s: float = STEP_TIMEOUT_S, graph_timeout_s: float = GRAPH_TIMEOUT_S,
               allow_restart: bool = False, t_from_s: float | None = None, quiet: bool = False,
-              argv: Sequence[str] | None = None,
+              argv: Sequence[str] | None = None, allow_external_commanders: bool = False,
               on_started: Callable[[dict[str, Any]], None] | None = None,
               on_poll: Callable[[CoordinatorNode], None] | None = None) -> RunResult:
     """Run the graph once; see the module docstring.
@@ -569,6 +569,9 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     :param graph_timeout_s: wait this long for the graph to come up.
     :param allow_restart: a node process that exits is reported, not fatal (it can be
         restarted by hand on the same domain with the same params file).
+    :param allow_external_commanders: the rig's nodes also accept untagged messages from
+        publishers outside the rig (nodes/auth.py); the lockstep clock still advances only
+        on the rig's own commands.
     :param on_started: called once stepping starts with ``{'domain_id', 'params_file',
         'pids': {node: pid}}`` (tests).
     :param on_poll: called every :data:`POLL_S` while stepping (tests, benchmarks).
@@ -627,6 +630,8 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     progress = Progress(not quiet)
     try:
         params_file = write_params_file(rig, tmp / 'params.yaml')
+        signer = _add_auth(params_file, tmp, allow_external=allow_external_commanders,
+                           master_replay=master_bag is not None)
         result.params_file = str(params_file)
         bag = Path(record_dir).absolute() if record_dir is not None else tmp / 'bag'
         record = run_record(rig, scenario=scenario, argv=argv if argv is not None else sys.argv,
@@ -639,7 +644,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
              params_file=params_file, bag=bag, overwrite=overwrite, record=record,
              step_timeout_s=step_timeout_s, graph_timeout_s=graph_timeout_s,
              allow_restart=allow_restart, on_started=on_started, on_poll=on_poll,
-             recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError))
+             signer=signer, recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError))
         if bag.exists():
             _analyse(result, bag, rig, t_from_s)
         result.bag_path = str(bag) if record_dir is not None else None
@@ -651,6 +656,20 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
 
             release(domain_id)
     return result
+
+
+def _add_auth(params_file: Path, tmp: Path, *, allow_external: bool, master_replay: bool
+              ) -> Any:
+    """A new run key in ``tmp`` (0600), its path in the params file (nodes/auth.py); the
+    signer for the coordinator. A replayed master's messages carry the tags of the run that
+    recorded them, so its topics are exempt."""
+    from ..nodes import auth
+
+    key_file = auth.new_key_file(tmp)
+    exempt = [topics.MASTER_STATE.name, topics.MASTER_ACCEL.name] if master_replay else []
+    auth.add_to_params_file(params_file, key_file=key_file, allow_external=allow_external,
+                            exempt=exempt)
+    return auth.Signer(auth.read_key_file(key_file))
 
 
 def _analyse(result: RunResult, bag: Path, rig: RigParams, t_from_s: float | None) -> None:
@@ -674,8 +693,8 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
          master_bag: str | None, tmp: Path, params_file: Path, bag: Path, overwrite: bool,
          record: dict[str, str], step_timeout_s: float, graph_timeout_s: float,
          allow_restart: bool, on_started: Callable[[dict[str, Any]], None] | None,
-         on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...]
-         ) -> None:
+         on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...],
+         signer: Any = None) -> None:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -706,7 +725,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                 return c.received if c is not None else 0
 
             coord = CoordinatorNode(rig, context=ctx, recorded=recorded,
-                                    gate_estimate='ndob' in nodes)
+                                    gate_estimate='ndob' in nodes, signer=signer)
             ex.add_node(coord)
             if master_bag is not None:
                 from ..analysis.replay import make_master_replay

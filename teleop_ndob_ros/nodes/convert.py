@@ -28,7 +28,8 @@ from ..core.validation import FloatArray
 #: the reasons a message is rejected; each is a diagnostics key suffix.
 REASONS = ('non_finite', 'out_of_range', 'wrong_length', 'wrong_type', 'unknown_joint',
            'missing_joint', 'duplicate_joint', 'stamp_repeat', 'stamp_backwards',
-           'stamp_future', 'bad_stamp', 'off_grid', 'not_started', 'malformed')
+           'stamp_future', 'bad_stamp', 'off_grid', 'not_started', 'malformed',
+           'unauthenticated', 'replayed')
 
 _NS = 1_000_000_000
 #: the largest magnitude accepted in any array field (rad, rad/s, rad/s², N m, N).
@@ -250,22 +251,33 @@ def parse_joint_state(data: Any) -> RawJointState:
     return out
 
 
+def parse_float64_multiarray(data: Any) -> tuple[list[str], FloatArray]:
+    """The ``layout.dim`` labels and the ``data`` of a serialized
+    ``std_msgs/Float64MultiArray`` (``data`` as a read-only float64 view). The rig's own
+    messages carry their tag in the first label (:mod:`.auth`).
+
+    :raises BadInputError: (``malformed``) if the bytes do not parse.
+    """
+    cur = _Cursor(data, 'std_msgs/Float64MultiArray')
+    try:
+        labels = []
+        for _ in range(cur.count()):  # layout.dim: label, size, stride
+            labels.append(cur.string())
+            cur.uint32()
+            cur.uint32()
+        cur.uint32()  # layout.data_offset
+        return labels, cur.doubles()
+    except (IndexError, UnicodeDecodeError, struct.error, ValueError):
+        raise _malformed('std_msgs/Float64MultiArray', data) from None
+
+
 def parse_float64_array(data: Any) -> FloatArray:
     """The ``data`` of a serialized ``std_msgs/Float64MultiArray`` (layout skipped), as a
     read-only float64 view.
 
     :raises BadInputError: (``malformed``) if the bytes do not parse.
     """
-    cur = _Cursor(data, 'std_msgs/Float64MultiArray')
-    try:
-        for _ in range(cur.count()):  # layout.dim: label, size, stride
-            cur.string()
-            cur.uint32()
-            cur.uint32()
-        cur.uint32()  # layout.data_offset
-        return cur.doubles()
-    except (IndexError, UnicodeDecodeError, struct.error, ValueError):
-        raise _malformed('std_msgs/Float64MultiArray', data) from None
+    return parse_float64_multiarray(data)[1]
 
 
 class StampCheck:
@@ -374,6 +386,9 @@ class JointStateReader:
         return out['position'], out['velocity'], out['effort']
 
 
+_EMPTY: FloatArray = np.empty(0)
+
+
 def _buffer(n: int) -> tuple[array.array, FloatArray]:
     buf = array.array('d', bytes(8 * n))
     return buf, np.frombuffer(buf, dtype=np.float64)
@@ -400,6 +415,14 @@ class JointStateWriter:
             self._views[f] = view
         self._stamp = self.msg.header.stamp
 
+    def arrays(self) -> tuple[FloatArray, ...]:
+        """``(position, velocity, effort)`` as written (an unfilled field is empty)."""
+        return tuple(self._views.get(f, _EMPTY) for f in JointStateReader.FIELDS)
+
+    def set_frame_id(self, frame_id: str) -> None:
+        """``header.frame_id`` of the next publish (the rig's tag, :mod:`.auth`)."""
+        self.msg.header.frame_id = frame_id
+
     def write(self, stamp_ns: int, position: FloatArray | None = None,
               velocity: FloatArray | None = None, effort: FloatArray | None = None) -> Any:
         """Fill the message and return it (the same object every call)."""
@@ -418,10 +441,27 @@ class JointStateWriter:
 class Float64ArrayWriter:
     """One preallocated ``std_msgs/Float64MultiArray`` of ``n`` values, written in place."""
 
-    def __init__(self, msg_type: type, n: int) -> None:
+    def __init__(self, msg_type: type, n: int, dim_type: type | None = None) -> None:
         self.msg = msg_type(check_fields=True)
         buf, self._view = _buffer(n)
         self.msg.data = buf
+        self._dim: Any = None
+        if dim_type is not None:
+            self._dim = dim_type(label='', size=n, stride=n)
+
+    @property
+    def values(self) -> FloatArray:
+        """The data as written."""
+        return self._view
+
+    def set_label(self, label: str) -> None:
+        """One ``layout.dim`` entry (label, size = stride = n) carrying ``label`` (the rig's
+        tag, :mod:`.auth`); needs ``dim_type`` (``std_msgs/MultiArrayDimension``)."""
+        if self._dim is None:
+            raise ValueError('set_label: construct the writer with dim_type')
+        self._dim.label = label
+        if not self.msg.layout.dim:
+            self.msg.layout.dim = [self._dim]
 
     def write(self, values: FloatArray) -> Any:
         self._view[:] = values

@@ -17,13 +17,14 @@ import time
 
 import numpy as np
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import topics
 from ..core.errors import DivergenceError
 from ..core.plant import SimulatedArm
 from ..params import MasterSimParams
 from ..scenario import arm
+from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import Float64ArrayWriter, JointStateWriter, parse_float64_array, vector
 from .qos import pub_qos, sub_qos
@@ -52,7 +53,8 @@ class MasterSimNode(RigNode):
                                               pub_qos(topics.MASTER_ACCEL))
         self._state_pub = self.create_publisher(JointState, topics.MASTER_STATE.name,
                                                 pub_qos(topics.MASTER_STATE))
-        self._acc_out = Float64ArrayWriter(Float64MultiArray, n)
+        self._acc_out = Float64ArrayWriter(Float64MultiArray, n, MultiArrayDimension)
+        self.auth = NodeAuth(self)  # tags both master topics for the ttc (nodes/auth.py)
         self._state_out = JointStateWriter(JointState, self.common.master_joints)
         self.create_subscription(Float64MultiArray, topics.HUMAN_FORCE.name,
                                  self.guarded(topics.HUMAN_FORCE.name, self._on_force),
@@ -79,9 +81,14 @@ class MasterSimNode(RigNode):
         if not math.isfinite(float(x @ x + qdd @ qdd)):  # NaN/inf (or overflow) anywhere
             raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: x = '
                                   f'{self.arm.x.tolist()}, qdd = {qdd.tolist()}')
-        self._acc_pub.publish(self._acc_out.write(qdd))
-        self._state_pub.publish(self._state_out.write(
-            self.stamp_of(k), self.arm.q, self.arm.qd, self.arm.input_torque(force)))
+        stamp = self.stamp_of(k)
+        acc = self._acc_out.write(qdd)
+        self.auth.tag_array(topics.MASTER_ACCEL.name, self._acc_out, stamp)
+        self._acc_pub.publish(acc)
+        state = self._state_out.write(stamp, self.arm.q, self.arm.qd,
+                                      self.arm.input_torque(force))
+        self.auth.tag_joint_state(topics.MASTER_STATE.name, self._state_out, stamp)
+        self._state_pub.publish(state)
         self._force_prev = force
         self.k = k
 
@@ -94,7 +101,7 @@ class MasterSimNode(RigNode):
         self._advance(k, force)
 
     def diagnostic_values(self) -> dict[str, str]:
-        return {'sample': str(self.k)}
+        return {'sample': str(self.k), **self.auth.diagnostic_values()}
 
 
 def main(args: list[str] | None = None) -> int:

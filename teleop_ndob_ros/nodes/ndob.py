@@ -27,6 +27,7 @@ from ..core.errors import CoreError, DivergenceError
 from ..core.ndob import NonlinearDisturbanceObserver
 from ..params import NdobParams, ParamError
 from ..scenario import arm, matrix
+from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import JointStateReader, JointStateWriter, StampCheck, parse_joint_state
 from .qos import pub_qos, sub_qos
@@ -61,6 +62,7 @@ class NdobNode(RigNode):
         self._pub = self.create_publisher(JointState, topics.DISTURBANCE_ESTIMATE.name,
                                           pub_qos(topics.DISTURBANCE_ESTIMATE))
         self._out = JointStateWriter(JointState, self.common.joints, fields=('effort',))
+        self.auth = NodeAuth(self)  # tags the estimate for the ttc (nodes/auth.py)
         self.create_subscription(JointState, topics.SLAVE_STATE.name,
                                  self.guarded(topics.SLAVE_STATE.name, self._on_slave_state),
                                  sub_qos(topics.SLAVE_STATE), raw=True)
@@ -101,7 +103,9 @@ class NdobNode(RigNode):
         self.d_hat = d_hat
         self.last_stamp_ns = stamp
         self._q, self._qd = q, qd
-        self._pub.publish(self._out.write(stamp, effort=d_hat))
+        msg = self._out.write(stamp, effort=d_hat)
+        self.auth.tag_joint_state(topics.DISTURBANCE_ESTIMATE.name, self._out, stamp)
+        self._pub.publish(msg)
 
     def on_tick(self, k: int, k_prev: int | None, now_ns: int) -> None:
         pending = self._pending
@@ -117,7 +121,7 @@ class NdobNode(RigNode):
             self.observer.set_gain(values['L'], self._q, self._qd)
 
     def diagnostic_values(self) -> dict[str, str]:
-        out = {'observer_restarts': str(self.resets)}
+        out = {'observer_restarts': str(self.resets), **self.auth.diagnostic_values()}
         if self.d_hat is not None:
             out['d_hat_Nm'] = str([round(float(x), 6) for x in self.d_hat])
         return out

@@ -32,9 +32,13 @@ from ..core.plant import SimulatedArm
 from ..core.simulation import saturate
 from ..params import SlaveSimParams
 from ..scenario import arm, build_profile
+from .auth import NodeAuth
 from .common import RigNode, run_node
-from .convert import BadInputError, JointStateWriter, parse_float64_array, vector
+from .convert import BadInputError, JointStateWriter, parse_float64_multiarray, vector
 from .qos import pub_qos, sub_qos
+
+#: the rig's node that publishes commands.
+COMMANDERS = ('ttc',)
 
 
 class SlaveSimNode(RigNode):
@@ -63,6 +67,9 @@ class SlaveSimNode(RigNode):
         self._cmd_arrival_ns = 0
         self.watchdog_active = False
         self.commands_applied = 0
+        # Commands count only when the rig's ttc tagged them (nodes/auth.py, issue 16.6).
+        self.auth = NodeAuth(self)
+        self._cmd_auth = self.auth.verifier(topics.SLAVE_COMMAND.name)
         self._state_pub = self.create_publisher(JointState, topics.SLAVE_STATE.name,
                                                 pub_qos(topics.SLAVE_STATE))
         self._dist_pub = self.create_publisher(JointState, topics.DISTURBANCE.name,
@@ -94,7 +101,10 @@ class SlaveSimNode(RigNode):
 
     def _on_command(self, data: bytes) -> None:
         # The command is in `joints` order, the order this node works in: no reordering.
-        tau = vector(parse_float64_array(data), self.n, 'data')
+        labels, raw = parse_float64_multiarray(data)
+        stamp = self.auth.check_array(self._cmd_auth, labels, raw, COMMANDERS)
+        tau = vector(raw, self.n, 'data')
+        self._cmd_auth.accept(stamp)
         if not self.lockstep:
             self._cmd = tau
             self._cmd_arrival_ns = time.monotonic_ns()
@@ -139,7 +149,8 @@ class SlaveSimNode(RigNode):
 
     def diagnostic_values(self) -> dict[str, str]:
         return {'sample': str(self.k), 'commands_applied': str(self.commands_applied),
-                'watchdog_active': str(self.watchdog_active).lower()}
+                'watchdog_active': str(self.watchdog_active).lower(),
+                **self.auth.diagnostic_values()}
 
 
 def main(args: list[str] | None = None) -> int:

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import topics
 from ..core.errors import CoreError, DivergenceError
@@ -32,12 +32,14 @@ from ..core.filters import FilteredDerivative
 from ..core.ttc import TrajectoryTrackingController
 from ..params import ParamError, TtcParams
 from ..scenario import arm, matrix
+from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import (
+    BadInputError,
     Float64ArrayWriter,
     JointStateReader,
     StampCheck,
-    parse_float64_array,
+    parse_float64_multiarray,
     parse_joint_state,
     vector,
 )
@@ -45,6 +47,9 @@ from .qos import pub_qos, sub_qos
 
 #: accelerations kept for count pairing (only the newest few can ever pair).
 _ACC_KEEP = 8
+#: the rig's nodes that publish the master topics (simulated or replayed) and the estimate.
+MASTERS = ('master_sim', 'master_replay')
+OBSERVERS = ('ndob',)
 
 
 class _Sample:
@@ -107,7 +112,12 @@ class TtcNode(RigNode):
         self._est_stamps = StampCheck()
         self._pub = self.create_publisher(Float64MultiArray, topics.SLAVE_COMMAND.name,
                                           pub_qos(topics.SLAVE_COMMAND))
-        self._out = Float64ArrayWriter(Float64MultiArray, n)
+        self._out = Float64ArrayWriter(Float64MultiArray, n, MultiArrayDimension)
+        # Inputs count only when the rig tagged them; commands are tagged (nodes/auth.py).
+        self.auth = NodeAuth(self)
+        self._master_auth = self.auth.verifier(topics.MASTER_STATE.name)
+        self._acc_auth = self.auth.verifier(topics.MASTER_ACCEL.name)
+        self._est_auth = self.auth.verifier(topics.DISTURBANCE_ESTIMATE.name)
 
         def sub(topic: topics.Topic, msg_type: type, fn: Any) -> None:
             self.create_subscription(msg_type, topic.name, self.guarded(topic.name, fn),
@@ -122,9 +132,13 @@ class TtcNode(RigNode):
 
     # -- inputs --------------------------------------------------------------------------
     def _on_master_accel(self, data: bytes) -> None:
+        labels, raw = parse_float64_multiarray(data)
+        # an outsider's message is not counted: it is not the rig's k-th
+        stamp = self.auth.check_array(self._acc_auth, labels, raw, MASTERS)
         count = self._acc_received
         self._acc_received += 1  # counted even if invalid: pairing is by arrival index
-        qdd = vector(parse_float64_array(data), self.n, 'data')
+        qdd = vector(raw, self.n, 'data')
+        self._acc_auth.accept(stamp)
         self._acc[count] = qdd
         if len(self._acc) > _ACC_KEEP:
             del self._acc[min(self._acc)]
@@ -137,10 +151,16 @@ class TtcNode(RigNode):
         count = self._master_received
         self._master_received += 1  # counted even if invalid: pairing is by arrival index
         msg = parse_joint_state(data)
+        try:
+            self.auth.check_joint_state(self._master_auth, msg, MASTERS)
+        except BadInputError:
+            self._master_received -= 1  # an outsider's message is not the rig's k-th
+            raise
         q, qd, _ = self._master_reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._master_stamps, stamp)
         self._master_stamps.accept(stamp)
+        self._master_auth.accept(stamp)
         assert q is not None and qd is not None
         if self.source == 'differentiate':
             prev = self.master
@@ -169,10 +189,12 @@ class TtcNode(RigNode):
 
     def _on_estimate(self, data: bytes) -> None:
         msg = parse_joint_state(data)
+        self.auth.check_joint_state(self._est_auth, msg, OBSERVERS)
         _, _, d_hat = self._est_reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._est_stamps, stamp)
         self._est_stamps.accept(stamp)
+        self._est_auth.accept(stamp)
         assert d_hat is not None
         self.estimate = _Sample(stamp, d_hat, None, time.monotonic_ns())
         if self.lockstep:
@@ -205,12 +227,18 @@ class TtcNode(RigNode):
         self.step_done()
 
     def _command(self, s: _Sample, m: _Sample, qdd_m: np.ndarray,
-                 d_hat: np.ndarray | None) -> None:
+                 d_hat: np.ndarray | None, stamp_ns: int | None = None) -> None:
+        """Compute and publish ``τ``, tagged as the sample at ``stamp_ns`` (default: the
+        slave sample's stamp, the lockstep step; realtime passes the tick's stamp, which
+        increases even when the slave sample does not)."""
         tau = self.controller.torque(s.a, s.b, m.a, m.b, qdd_m, d_hat)
         if not math.isfinite(float(tau @ tau)):
             raise DivergenceError(f'torque {tau.tolist()} N m at t = '
                                   f'{(s.stamp - self.start_ns) / 1e9:.6f} s is not finite')
-        self._pub.publish(self._out.write(tau))
+        msg = self._out.write(tau)
+        self.auth.tag_array(topics.SLAVE_COMMAND.name, self._out,
+                            s.stamp if stamp_ns is None else stamp_ns)
+        self._pub.publish(msg)
         self._last_command_stamp = s.stamp
         self.commands += 1
         if not self.commanding:
@@ -247,7 +275,8 @@ class TtcNode(RigNode):
         qdd_m = self._acceleration(None)
         assert qdd_m is not None
         self.stats.age(now_ns - min(m.arrival_ns, s.arrival_ns))
-        self._command(s, m, qdd_m, self.estimate.a if self.estimate is not None else None)
+        self._command(s, m, qdd_m, self.estimate.a if self.estimate is not None else None,
+                      self.stamp_of(k))
         self.stale_reason = ''
 
     def on_live_params(self, values: dict[str, Any]) -> None:
@@ -258,7 +287,7 @@ class TtcNode(RigNode):
 
     def diagnostic_values(self) -> dict[str, str]:
         out = {'commands': str(self.commands), 'commanding': str(self.commanding).lower(),
-               'acceleration_source': self.source}
+               'acceleration_source': self.source, **self.auth.diagnostic_values()}
         if not self.commanding and self.stale_reason:
             out['not_commanding_because'] = self.stale_reason
         return out

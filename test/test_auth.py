@@ -1,0 +1,247 @@
+"""No stranger at the controls (issue 16.2, 16.6): the rig's messages carry a tag under the
+run key; slave_sim, the ttc and the lockstep coordinator act only on tagged ones."""
+
+from __future__ import annotations
+
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from _ros_helpers import Player, Recorder, make_node, rig_for, spinner, wait_matched
+from conftest import wait_for
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from teleop_ndob_ros import topics
+from teleop_ndob_ros.bag._cdr import decode_columns
+from teleop_ndob_ros.config import write_params_file
+from teleop_ndob_ros.nodes import auth
+from teleop_ndob_ros.nodes.convert import (
+    BadInputError,
+    Float64ArrayWriter,
+    JointStateWriter,
+    parse_float64_multiarray,
+    parse_joint_state,
+)
+
+CMD = topics.SLAVE_COMMAND.name
+J = ['joint1', 'joint2']
+
+
+@pytest.fixture
+def key_file(tmp_path: Path) -> Path:
+    return auth.new_key_file(tmp_path)
+
+
+@pytest.fixture
+def signer(key_file: Path) -> auth.Signer:
+    return auth.Signer(auth.read_key_file(key_file))
+
+
+def _tagged_state(signer: auth.Signer, topic: str, stamp: int, pos: Any) -> bytes:
+    w = JointStateWriter(JointState, J)
+    w.write(stamp, np.asarray(pos, float), np.zeros(2), np.ones(2))
+    w.set_frame_id(signer.frame_id(topic, stamp, J, *w.arrays()))
+    return bytes(serialize_message(w.msg))
+
+
+def _tagged_command(signer: auth.Signer | None, stamp: int, values: Any) -> Float64MultiArray:
+    w = Float64ArrayWriter(Float64MultiArray, 2, MultiArrayDimension)
+    w.write(np.asarray(values, float))
+    if signer is not None:
+        w.set_label(signer.label(CMD, stamp, w.values))
+    return w.msg
+
+
+# -- tags, no ROS graph ----------------------------------------------------------------------
+def test_key_file_is_private_and_a_readable_one_is_refused(key_file: Path) -> None:
+    assert stat.S_IMODE(key_file.stat().st_mode) == 0o600
+    assert len(auth.read_key_file(key_file)) == auth.KEY_BYTES
+    os.chmod(key_file, 0o644)
+    with pytest.raises(auth.AuthError, match='lets others read the key; expected 600'):
+        auth.read_key_file(key_file)
+    with pytest.raises(auth.AuthError, match='cannot read the key file'):
+        auth.read_key_file(key_file.parent / 'nope.key')
+
+
+def test_a_tagged_joint_state_passes_and_any_change_is_refused(signer: auth.Signer,
+                                                               tmp_path: Path) -> None:
+    topic = topics.MASTER_STATE.name
+    data = _tagged_state(signer, topic, 1_000_000, [0.1, 0.2])
+    v = auth.Verifier(signer, topic)
+    assert v.check_joint_state(parse_joint_state(data))
+    # the same bytes under another key, on another topic, or with one float changed
+    (tmp_path / 'other').mkdir()
+    other = auth.Signer(auth.read_key_file(auth.new_key_file(tmp_path / 'other')))
+    forged = _tagged_state(other, topic, 1_000_000, [0.1, 0.2])
+    tampered = bytearray(data)
+    tampered[-1] ^= 0x01  # the last byte of effort[1]
+    for bad, where in ((forged, topic), (data, topics.DISTURBANCE_ESTIMATE.name),
+                       (bytes(tampered), topic)):
+        with pytest.raises(BadInputError, match='wrong tag') as exc:
+            auth.Verifier(signer, where).check_joint_state(parse_joint_state(bad))
+        assert exc.value.reason == 'unauthenticated'
+    plain = JointState(name=J, position=[0.1, 0.2])
+    with pytest.raises(BadInputError, match='untagged') as exc:
+        v.check_joint_state(parse_joint_state(serialize_message(plain)))
+    assert exc.value.reason == 'unauthenticated'
+    # without the requirement an untagged message passes, a wrongly tagged one still not
+    lax = auth.Verifier(signer, topic, required=False)
+    assert not lax.check_joint_state(parse_joint_state(serialize_message(plain)))
+    with pytest.raises(BadInputError, match='wrong tag'):
+        lax.check_joint_state(parse_joint_state(forged))
+
+
+def test_a_tagged_command_carries_its_stamp_and_a_replay_is_refused(signer: auth.Signer
+                                                                    ) -> None:
+    v = auth.Verifier(signer, CMD)
+    first = serialize_message(_tagged_command(signer, 5_000_000, [1.0, -2.0]))
+    labels, data = parse_float64_multiarray(first)
+    assert v.check_array(labels, data) == 5_000_000
+    v.accept(5_000_000)
+    with pytest.raises(BadInputError, match='a replay') as exc:
+        v.check_array(*parse_float64_multiarray(first))
+    assert exc.value.reason == 'replayed'
+    labels, data = parse_float64_multiarray(first)
+    with pytest.raises(BadInputError, match='wrong tag'):  # the torque changed
+        v.check_array(labels, np.array([777.0, -777.0]))
+    with pytest.raises(BadInputError, match='wrong tag'):  # the stamp changed
+        v.check_array([labels[0].replace('5000000', '6000000')], data)
+    assert v.check_array(*parse_float64_multiarray(
+        serialize_message(_tagged_command(signer, 6_000_000, [1.0, -2.0])))) == 6_000_000
+    assert auth.Verifier(None, CMD).check_array([], data) is None  # no key: no check
+
+
+def test_the_bag_decoder_reads_tagged_messages_in_columns(signer: auth.Signer) -> None:
+    def columns(msgs: list[bytes], kind: str) -> Any:
+        buf = np.frombuffer(b''.join(msgs), dtype=np.uint8)
+        lens = np.array([len(m) for m in msgs], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        return decode_columns([(buf, starts, lens)], kind=kind, topic='t')
+
+    stamps = [1_000_000 * k for k in range(1, 6)]
+    cmds = [bytes(serialize_message(_tagged_command(signer, s, [s * 1e-6, -1.0])))
+            for s in stamps]
+    cmds.append(bytes(serialize_message(Float64MultiArray(data=[9.0, 9.0]))))  # untagged
+    cols = columns(cmds, 'float64_array')
+    np.testing.assert_array_equal(cols.arrays[0][:, 0], [1, 2, 3, 4, 5, 9])
+    states = [_tagged_state(signer, 'x', s, [s * 1e-6, 0.0]) for s in stamps]
+    cols = columns(states, 'joint_state')
+    np.testing.assert_array_equal(cols.arrays[0][:, 0], [1, 2, 3, 4, 5])
+    np.testing.assert_array_equal(cols.stamp_ns, stamps)
+    assert cols.strings[1:] == tuple(J)
+
+
+# -- nodes -----------------------------------------------------------------------------------
+def _params(rig: Any, tmp_path: Path, key_file: Path | None, **kw: Any) -> None:
+    f = tmp_path / 'p.yaml'
+    write_params_file(rig, f)
+    auth.add_to_params_file(f, key_file=key_file, **kw)
+
+
+def _slave_bench(ros_context: Any, executor: Any, tmp_path: Path, key_file: Path,
+                 **kw: Any) -> tuple[Any, Player, Recorder]:
+    from teleop_ndob_ros.nodes.slave_sim import SlaveSimNode
+
+    rig = rig_for('paper', common={'duration_s': 1.0})
+    _params(rig, tmp_path, key_file, **kw)
+    node = make_node(SlaveSimNode, ros_context, rig, tmp_path, executor)
+    player = Player(ros_context, 'intruder')
+    rec = Recorder(ros_context, ['/slave/joint_states'])
+    for n in (player, rec):
+        executor.add_node(n)
+    player.pub(topics.SLAVE_COMMAND)
+    player.pub(topics.CLOCK)
+    wait_matched(executor, [node, player, rec])
+    player.clock(node.start_ns)
+    wait_for(lambda: len(rec.rec['/slave/joint_states']) == 1, 10.0, what='state 0',
+             spin=spinner(executor))
+    return node, player, rec
+
+
+def test_slave_sim_applies_only_the_rigs_commands(ros_context, executor, tmp_path, key_file,
+                                                  signer):
+    node, player, rec = _slave_bench(ros_context, executor, tmp_path, key_file)
+    x0 = node.arm.x.copy()
+    pub = player.pub(topics.SLAVE_COMMAND)
+    forged = _tagged_command(signer, node.start_ns, [1.0, 2.0])
+    forged.data = [777.0, -777.0]  # a rig command with its torque replaced
+    key = f'rejected.{CMD}.unauthenticated'
+    # one at a time: the command subscription keeps only the newest message (depth 1)
+    for i, msg in enumerate([_tagged_command(None, 0, [777.0, -777.0]), forged], 1):
+        pub.publish(msg)
+        wait_for(lambda i=i: node.rejected.get(key) == i, 10.0, what=key,
+                 spin=spinner(executor))
+    assert np.array_equal(node.arm.x, x0) and node.k == 0 and node.commands_applied == 0
+    # the outsider is named: node, namespace and GID
+    outsiders = node.diagnostic_values()[f'outsiders.{CMD}']
+    assert outsiders.startswith('/intruder (gid ') and node.diagnostic_values()['auth'] == 'on'
+    pub.publish(_tagged_command(signer, node.start_ns, [3.0, -4.0]))
+    wait_for(lambda: len(rec.rec['/slave/joint_states']) == 2, 10.0, what='state 1',
+             spin=spinner(executor))
+    assert np.array_equal(rec.series('/slave/joint_states', 2)[1], [3.0, -4.0])
+    pub.publish(_tagged_command(signer, node.start_ns, [3.0, -4.0]))  # recorded, replayed
+    key = f'rejected.{CMD}.replayed'
+    wait_for(lambda: node.rejected.get(key) == 1, 10.0, what=key, spin=spinner(executor))
+    assert node.k == 1 and node.commands_applied == 1
+
+
+def test_allow_external_commanders_applies_an_outsiders_command(ros_context, executor,
+                                                                tmp_path, key_file):
+    node, player, rec = _slave_bench(ros_context, executor, tmp_path, key_file,
+                                     allow_external=True)
+    assert node.diagnostic_values()['auth'] == 'open'
+    player.pub(topics.SLAVE_COMMAND).publish(_tagged_command(None, 0, [777.0, -777.0]))
+    wait_for(lambda: len(rec.rec['/slave/joint_states']) == 2, 10.0, what='state 1',
+             spin=spinner(executor))
+    assert np.array_equal(rec.series('/slave/joint_states', 2)[1], [777.0, -777.0])
+    assert not node.rejected
+
+
+def test_ttc_takes_no_master_state_or_estimate_from_an_outsider(ros_context, executor,
+                                                                tmp_path, key_file):
+    from teleop_ndob_ros.nodes.ttc import TtcNode
+
+    rig = rig_for('paper', common={'duration_s': 1.0})
+    _params(rig, tmp_path, key_file)
+    node = make_node(TtcNode, ros_context, rig, tmp_path, executor)
+    player = Player(ros_context, 'intruder')
+    executor.add_node(player)
+    for t in (topics.MASTER_STATE, topics.MASTER_ACCEL, topics.DISTURBANCE_ESTIMATE,
+              topics.CLOCK):
+        player.pub(t)
+    wait_matched(executor, [node, player])
+    player.clock(node.start_ns)
+    s0 = node.start_ns
+    player.joint_state(topics.MASTER_STATE, s0, node.common.master_joints, [0.1, 0.2],
+                       [0.0, 0.0])
+    player.array(topics.MASTER_ACCEL, [0.0, 0.0])
+    player.joint_state(topics.DISTURBANCE_ESTIMATE, s0, J, effort=[5.0, 5.0])
+    want = {f'rejected.{t.name}.unauthenticated': 1
+            for t in (topics.MASTER_STATE, topics.MASTER_ACCEL, topics.DISTURBANCE_ESTIMATE)}
+    wait_for(lambda: node.rejected == want, 10.0, what=str(want), spin=spinner(executor))
+    assert node.master is None and node.estimate is None and node._acc_latest is None
+    # an outsider's message is not the rig's k-th: the count pairing is untouched
+    assert node._master_received == 0 and node._acc_received == 0
+
+
+def test_a_node_without_a_key_says_so_and_accepts_anyone(ros_context, executor, tmp_path):
+    from teleop_ndob_ros.nodes.slave_sim import SlaveSimNode
+
+    rig = rig_for('paper', common={'duration_s': 1.0})
+    node = make_node(SlaveSimNode, ros_context, rig, tmp_path, executor)
+    assert node.auth.mode == 'off' and node.diagnostic_values()['auth'] == 'off'
+
+
+def test_a_bad_key_file_is_a_parameter_error(ros_context, executor, tmp_path, key_file):
+    from teleop_ndob_ros.nodes.slave_sim import SlaveSimNode
+
+    rig = rig_for('paper', common={'duration_s': 1.0})
+    os.chmod(key_file, 0o644)
+    _params(rig, tmp_path, key_file)
+    with pytest.raises(auth.AuthError, match='expected 600'):
+        make_node(SlaveSimNode, ros_context, rig, tmp_path, executor)

@@ -245,3 +245,91 @@ def test_a_bad_key_file_is_a_parameter_error(ros_context, executor, tmp_path, ke
     _params(rig, tmp_path, key_file)
     with pytest.raises(auth.AuthError, match='expected 600'):
         make_node(SlaveSimNode, ros_context, rig, tmp_path, executor)
+
+
+# -- the graph -------------------------------------------------------------------------------
+class _Outsider:
+    """An outsider on the run's domain (like ../shared/probes/attacker.py): every poll it
+    sends a NaN command, a valid torque [777, -777], and a master state and an estimate
+    stamped with the current step, all untagged."""
+
+    def __init__(self, domain_id: int) -> None:
+        import rclpy
+        from rclpy.context import Context
+
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = Player(self.ctx, 'intruder')
+        for t in (topics.SLAVE_COMMAND, topics.MASTER_STATE, topics.DISTURBANCE_ESTIMATE):
+            self.node.pub(t)
+        self.sent = 0
+
+    def poll(self, coord: Any) -> None:
+        if any(p.get_subscription_count() == 0 for p in self.node.pubs.values()):
+            return  # not matched yet
+        stamp = coord.start_ns + max(coord.k, 0) * coord.period_ns
+        self.node.array(topics.SLAVE_COMMAND, [float('nan'), 1.0])
+        self.node.array(topics.SLAVE_COMMAND, [777.0, -777.0])
+        self.node.joint_state(topics.MASTER_STATE, stamp, J, [0.0, 0.0], [0.0, 0.0])
+        self.node.joint_state(topics.DISTURBANCE_ESTIMATE, stamp, J, effort=[50.0, 50.0])
+        self.sent += 1
+
+    def close(self) -> None:
+        import rclpy
+
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
+def _final_diagnostics(bag: Path) -> dict[str, dict[str, str]]:
+    from teleop_ndob_ros.bag import BagReader
+
+    out: dict[str, dict[str, str]] = {}
+    with BagReader(bag) as r:
+        for m in r.messages([topics.DIAGNOSTICS.name]):
+            for st in r.deserialize(m).status:
+                out[st.name] = {kv.key: kv.value for kv in st.values}
+    return out
+
+
+@pytest.mark.ros
+def test_outsiders_neither_steer_nor_clock_a_lockstep_run(tmp_path: Path) -> None:
+    from teleop_ndob_ros.bag import BagReader
+    from teleop_ndob_ros.core.simulation import simulate_discrete
+    from teleop_ndob_ros.domains import leased_domain
+    from teleop_ndob_ros.graph.runner import run_graph
+    from teleop_ndob_ros.scenario import loop_setup
+
+    rig = rig_for('paper', common={'duration_s': 1.0, 'timing': 'lockstep'})
+    bag = tmp_path / 'bag'
+    outsider: list[_Outsider] = []
+    rejected: dict[str, int] = {}
+
+    def on_poll(coord: Any) -> None:
+        outsider[0].poll(coord)
+        rejected.update(coord.rejected)
+
+    with leased_domain() as did:
+        outsider.append(_Outsider(did))
+        try:
+            # a generous step timeout: the machine is shared, and a stall is not the point
+            res = run_graph(rig, domain_id=did, record_dir=bag, quiet=True, on_poll=on_poll,
+                            step_timeout_s=60.0)
+        finally:
+            outsider[0].close()
+    assert res.ok, res.error
+    assert outsider[0].sent > 0 and rejected.get('unauthenticated', 0) > 0
+    offline = simulate_discrete(loop_setup(rig))
+    assert res.steps == len(offline.t)  # the outsider's commands advanced nothing
+    with BagReader(bag) as r:
+        slave = r.joint_states(topics.SLAVE_STATE.name)
+    # every sample of the slave is the offline run's: no outsider torque was applied
+    assert slave.position.shape == offline.q.shape
+    np.testing.assert_allclose(slave.position, offline.q, rtol=0, atol=1e-9)
+    assert not np.any(np.abs(slave.effort) == 777.0)
+    diag = _final_diagnostics(bag)
+    assert int(diag['slave_sim'][f'rejected.{CMD}.unauthenticated']) > 0
+    assert '/intruder' in diag['slave_sim'][f'outsiders.{CMD}']
+    for t in (topics.MASTER_STATE, topics.DISTURBANCE_ESTIMATE):
+        assert int(diag['ttc'][f'rejected.{t.name}.unauthenticated']) > 0
+        assert '/intruder' in diag['ttc'][f'outsiders.{t.name}']

@@ -63,6 +63,12 @@ NAME_OUTSIDERS_EVERY_S = 2.0
 _Q = struct.Struct('<q')
 
 
+#: lockstep: the reader depth of a checked input. The graph is paced (one rig message per
+#: topic per step), so the deeper queue adds no latency; at depth 1 an outsider's message
+#: arriving before the executor took the rig's one displaced it and stalled the step.
+LOCKSTEP_CHECKED_DEPTH = 16
+
+
 class AuthError(ParamError):
     """The run's key file is missing, unreadable, readable by others or malformed."""
 
@@ -278,6 +284,19 @@ class NodeAuth:
         if self.signer is None:
             return 'off'
         return 'open' if self.allow_external else 'on'
+
+    def qos(self, topic: Any, *, lockstep: bool) -> Any:
+        """The subscription QoS of a checked input (a :class:`~teleop_ndob_ros.topics.Topic`):
+        the topic's, deeper in lockstep with a key (:data:`LOCKSTEP_CHECKED_DEPTH`)."""
+        from rclpy.qos import QoSProfile
+
+        from .qos import sub_qos
+
+        q = sub_qos(topic)
+        if not lockstep or self.signer is None:
+            return q
+        return QoSProfile(history=q.history, depth=max(q.depth, LOCKSTEP_CHECKED_DEPTH),
+                          reliability=q.reliability, durability=q.durability)
 
     def verifier(self, topic: str) -> Verifier:
         """A :class:`Verifier` for one subscribed topic."""

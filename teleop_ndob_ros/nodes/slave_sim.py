@@ -35,7 +35,7 @@ from ..scenario import arm, build_profile
 from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import BadInputError, JointStateWriter, parse_float64_multiarray, vector
-from .qos import pub_qos, sub_qos
+from .qos import pub_qos
 
 #: the rig's node that publishes commands.
 COMMANDERS = ('ttc',)
@@ -78,7 +78,8 @@ class SlaveSimNode(RigNode):
         self._dist_out = JointStateWriter(JointState, self.common.joints, fields=('effort',))
         self.create_subscription(Float64MultiArray, topics.SLAVE_COMMAND.name,
                                  self.guarded(topics.SLAVE_COMMAND.name, self._on_command),
-                                 sub_qos(topics.SLAVE_COMMAND), raw=True)
+                                 self.auth.qos(topics.SLAVE_COMMAND, lockstep=self.lockstep),
+                                 raw=True)
 
     def _publish(self, k: int, effort: np.ndarray) -> None:
         x = self.arm.x

@@ -119,14 +119,15 @@ class TtcNode(RigNode):
         self._acc_auth = self.auth.verifier(topics.MASTER_ACCEL.name)
         self._est_auth = self.auth.verifier(topics.DISTURBANCE_ESTIMATE.name)
 
-        def sub(topic: topics.Topic, msg_type: type, fn: Any) -> None:
+        def sub(topic: topics.Topic, msg_type: type, fn: Any, checked: bool = True) -> None:
+            qos = self.auth.qos(topic, lockstep=self.lockstep) if checked else sub_qos(topic)
             self.create_subscription(msg_type, topic.name, self.guarded(topic.name, fn),
-                                     sub_qos(topic), raw=True)
+                                     qos, raw=True)
 
         sub(topics.MASTER_STATE, JointState, self._on_master_state)
         if self.source == 'topic':
             sub(topics.MASTER_ACCEL, Float64MultiArray, self._on_master_accel)
-        sub(topics.SLAVE_STATE, JointState, self._on_slave_state)
+        sub(topics.SLAVE_STATE, JointState, self._on_slave_state, checked=False)
         if p.use_observer:
             sub(topics.DISTURBANCE_ESTIMATE, JointState, self._on_estimate)
 

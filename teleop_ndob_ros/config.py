@@ -191,12 +191,13 @@ def _check_semantics(rig: RigParams, path: Path, scenario: str) -> None:
     from .core.ttc import validate_tracking_gains
 
     where = f'{path} (scenario {scenario!r})'
+    h_s = 1.0 / rig.common.rate_hz  # the gains must suit the sample rate (issue 16.8)
     try:
-        validate_observer_gain(rig.ndob.L, 2)
+        validate_observer_gain(rig.ndob.L, 2, h_s)
     except CoreError as exc:
         raise ConfigError(f'{where}: ndob.L = {list(rig.ndob.L)}: {exc}') from None
     try:
-        validate_tracking_gains(rig.ttc.p1, rig.ttc.p2, 2)
+        validate_tracking_gains(rig.ttc.p1, rig.ttc.p2, 2, h_s)
     except CoreError as exc:
         raise ConfigError(f'{where}: ttc.p1/p2 = {list(rig.ttc.p1)}/{list(rig.ttc.p2)}: '
                           f'{exc}') from None

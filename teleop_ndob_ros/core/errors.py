@@ -19,5 +19,10 @@ class NotHurwitzError(CoreError):
     """A gain makes the error dynamics unstable: a matrix that must be Hurwitz is not."""
 
 
+class SamplingError(CoreError):
+    """A gain places a pole too fast for the sample rate: the sampled loop is not held stable
+    (:data:`~teleop_ndob_ros.core.validation.MAX_POLE_TIMES_PERIOD`)."""
+
+
 class DivergenceError(CoreError):
     """A simulated state left its configured envelope or went non-finite."""

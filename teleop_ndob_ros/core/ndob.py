@@ -33,16 +33,21 @@ from scipy.linalg import expm
 from .errors import CoreError
 from .linalg import Mat, Vec, add_c, join, matvec_c, split, split_mat, sub_c
 from .robot import RobotModel, component_form
-from .validation import FloatArray, as_square, require_hurwitz
+from .validation import FloatArray, as_square, require_hurwitz, require_sampled
 
 
-def validate_observer_gain(L: object, n: int) -> FloatArray:
-    """Return ``L`` as an ``(n, n)`` array after checking it is finite and ``-L`` is Hurwitz.
+def validate_observer_gain(L: object, n: int, h_s: float | None = None) -> FloatArray:
+    """Return ``L`` as an ``(n, n)`` array after checking it is finite, ``-L`` is Hurwitz
+    (16) and, with the sample period ``h_s``, that the observer's poles are slow enough for
+    it (:func:`~.validation.require_sampled`: the discrete pole ``e^{-λh}`` of the update
+    must not be too close to 0).
 
-    :raises ShapeError, NotFiniteError, NotHurwitzError: with the value named.
+    :raises ShapeError, NotFiniteError, NotHurwitzError, SamplingError: with the value named.
     """
     Lm = as_square(L, n, 'L')
     require_hurwitz(-Lm, '-L (NDOB gain, eq. 16)')
+    if h_s is not None:
+        require_sampled(-Lm, h_s, '-L (NDOB gain, eq. 16)')
     return Lm
 
 
@@ -215,10 +220,14 @@ class NonlinearDisturbanceObserver:
         return join(self.update_c(_split(q), _split(qd), _split(tau_held), h_s))
 
     def set_gain(self, L: object, q: FloatArray | None = None,
-                 qd: FloatArray | None = None) -> None:
+                 qd: FloatArray | None = None, h_s: float | None = None) -> None:
         """Retune ``L`` live. With the latest sample ``(q, q̇)`` given, ``δ`` is re-based so
-        that ``d̂`` does not jump (``p`` depends on L). The old gain stays on error."""
+        that ``d̂`` does not jump (``p`` depends on L). With the sample period ``h_s`` the
+        gain must also suit it (:func:`validate_observer_gain`). The old gain stays on
+        error."""
         Lm = self._check_gain(L)
+        if h_s is not None:
+            validate_observer_gain(Lm, self.n, h_s)
         d_hat = None
         delta = self.delta
         if delta is not None and q is not None and qd is not None:

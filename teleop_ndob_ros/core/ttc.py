@@ -12,7 +12,7 @@ import numpy as np
 
 from .linalg import Vec, add_c, clip_c, join, matvec_c, split, split_mat, sub_c
 from .robot import RobotModel, component_form
-from .validation import FloatArray, as_square, require_hurwitz
+from .validation import FloatArray, as_square, require_hurwitz, require_sampled
 
 
 def error_system_matrix(p1: FloatArray, p2: FloatArray) -> FloatArray:
@@ -28,11 +28,17 @@ def error_system_matrix(p1: FloatArray, p2: FloatArray) -> FloatArray:
     return A
 
 
-def validate_tracking_gains(p1: object, p2: object, n: int) -> tuple[FloatArray, FloatArray]:
-    """Return ``(p1, p2)`` as ``(n, n)`` arrays after checking that A of (22) is Hurwitz."""
+def validate_tracking_gains(p1: object, p2: object, n: int, h_s: float | None = None
+                            ) -> tuple[FloatArray, FloatArray]:
+    """Return ``(p1, p2)`` as ``(n, n)`` arrays after checking that A of (22) is Hurwitz
+    and, with the sample period ``h_s``, that its poles are slow enough for it
+    (:func:`~.validation.require_sampled`)."""
     P1 = as_square(p1, n, 'p1')
     P2 = as_square(p2, n, 'p2')
-    require_hurwitz(error_system_matrix(P1, P2), 'A = [[0, I], [-p2, -p1]] (TTC gains, eq. 22)')
+    A = error_system_matrix(P1, P2)
+    require_hurwitz(A, 'A = [[0, I], [-p2, -p1]] (TTC gains, eq. 22)')
+    if h_s is not None:
+        require_sampled(A, h_s, 'A = [[0, I], [-p2, -p1]] (TTC gains, eq. 22)')
     return P1, P2
 
 

@@ -7,7 +7,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import NotFiniteError, NotHurwitzError, ShapeError
+from .errors import NotFiniteError, NotHurwitzError, SamplingError, ShapeError
+
+#: the fastest continuous pole a gain may place, as ``|λ| h`` at the sample period ``h``.
+#: Above 1 the discrete pole ``e^{-λh}`` is below ``e^{-1} = 0.37``: the time constant is
+#: shorter than one sample, the held-input discretisation stops being accurate (its error
+#: grows like ``(λh)²``), and the loop breaks (a live L = 1e6 I at 1 kHz made the
+#: estimate jump to 2.3e6 N m; offline L = 1e8 I gave |e_d| = 7.3e7 N m).
+MAX_POLE_TIMES_PERIOD = 1.0
 
 FloatArray = NDArray[np.float64]
 
@@ -50,3 +57,20 @@ def require_hurwitz(A: FloatArray, name: str) -> None:
         raise NotHurwitzError(
             f'{name} must be Hurwitz (every eigenvalue with negative real part); '
             f'its eigenvalues are {np.round(eig, 6).tolist()}')
+
+
+def require_sampled(A: FloatArray, h_s: float, name: str) -> None:
+    """Raise :class:`SamplingError` unless every eigenvalue of the continuous system matrix
+    ``A`` has ``|λ| h_s <= MAX_POLE_TIMES_PERIOD``, naming the pole, the product, the rate
+    and the slowest rate that would hold it."""
+    eig = np.linalg.eigvals(A)
+    fastest = float(np.max(np.abs(eig)))
+    if not fastest * h_s <= MAX_POLE_TIMES_PERIOD:
+        need_hz = fastest / MAX_POLE_TIMES_PERIOD
+        raise SamplingError(
+            f'{name}: its fastest pole |λ| = {fastest:.6g} 1/s is too fast for the sample rate '
+            f'{1.0 / h_s:g} Hz: |λ| h = {fastest * h_s:.6g} > {MAX_POLE_TIMES_PERIOD:g}, so the '
+            f'discrete pole e^(-|λ| h) = {np.exp(-fastest * h_s):.3g} is below '
+            f'{np.exp(-MAX_POLE_TIMES_PERIOD):.3g} (a time constant shorter than one sample) '
+            f'and the sampled loop is not held stable; expected |λ| <= '
+            f'{MAX_POLE_TIMES_PERIOD / h_s:g} 1/s, or a rate of at least {need_hz:.6g} Hz')

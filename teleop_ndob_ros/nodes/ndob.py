@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 
 from .. import topics
 from ..core.errors import CoreError, DivergenceError
-from ..core.ndob import NonlinearDisturbanceObserver
+from ..core.ndob import NonlinearDisturbanceObserver, validate_observer_gain
 from ..params import NdobParams, ParamError
 from ..scenario import arm, matrix
 from .auth import NodeAuth
@@ -46,6 +46,7 @@ class NdobNode(RigNode):
         super().__init__(**kwargs)
         p = self.params
         try:
+            validate_observer_gain(matrix(p.L), len(self.common.joints), self.h_s)  # suits the rate (16.8)
             self.observer = NonlinearDisturbanceObserver(arm(p.nominal), matrix(p.L))
         except CoreError as exc:
             raise ParamError(f'{self.get_name()}.L = {list(p.L)}: {exc}') from None
@@ -118,7 +119,7 @@ class NdobNode(RigNode):
 
     def on_live_params(self, values: dict[str, Any]) -> None:
         if 'L' in values:
-            self.observer.set_gain(values['L'], self._q, self._qd)
+            self.observer.set_gain(values['L'], self._q, self._qd, h_s=self.h_s)
 
     def diagnostic_values(self) -> dict[str, str]:
         out = {'observer_restarts': str(self.resets), **self.auth.diagnostic_values()}

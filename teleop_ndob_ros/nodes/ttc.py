@@ -29,7 +29,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from .. import topics
 from ..core.errors import CoreError, DivergenceError
 from ..core.filters import FilteredDerivative
-from ..core.ttc import TrajectoryTrackingController
+from ..core.ttc import TrajectoryTrackingController, validate_tracking_gains
 from ..params import ParamError, TtcParams
 from ..scenario import arm, matrix
 from .auth import NodeAuth
@@ -79,6 +79,7 @@ class TtcNode(RigNode):
         super().__init__(**kwargs)
         p = self.params
         try:
+            validate_tracking_gains(p.p1, p.p2, len(self.common.joints), self.h_s)  # suits the rate (16.8)
             self.controller = TrajectoryTrackingController(
                 arm(p.nominal), matrix(p.p1), matrix(p.p2), use_observer=p.use_observer,
                 torque_limit_Nm=np.array(p.torque_limit_Nm))
@@ -284,6 +285,7 @@ class TtcNode(RigNode):
         c = self.controller
         p1 = values.get('p1', c.p1)
         p2 = values.get('p2', c.p2)
+        validate_tracking_gains(p1, p2, c.n, self.h_s)  # suits the rate (16.8)
         c.set_gains(p1, p2)
 
     def diagnostic_values(self) -> dict[str, str]:

@@ -46,7 +46,8 @@ class NdobNode(RigNode):
         super().__init__(**kwargs)
         p = self.params
         try:
-            validate_observer_gain(matrix(p.L), len(self.common.joints), self.h_s)  # suits the rate (16.8)
+            # the gain must suit the sample rate (16.8)
+            validate_observer_gain(matrix(p.L), len(self.common.joints), self.h_s)
             self.observer = NonlinearDisturbanceObserver(arm(p.nominal), matrix(p.L))
         except CoreError as exc:
             raise ParamError(f'{self.get_name()}.L = {list(p.L)}: {exc}') from None

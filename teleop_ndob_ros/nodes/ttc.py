@@ -79,7 +79,8 @@ class TtcNode(RigNode):
         super().__init__(**kwargs)
         p = self.params
         try:
-            validate_tracking_gains(p.p1, p.p2, len(self.common.joints), self.h_s)  # suits the rate (16.8)
+            # the gains must suit the sample rate (16.8)
+            validate_tracking_gains(p.p1, p.p2, len(self.common.joints), self.h_s)
             self.controller = TrajectoryTrackingController(
                 arm(p.nominal), matrix(p.p1), matrix(p.p2), use_observer=p.use_observer,
                 torque_limit_Nm=np.array(p.torque_limit_Nm))

@@ -58,8 +58,12 @@ def add_parsers(sub: Any) -> None:
 
 def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     from ..cli import CliError, eprint, format_metrics_table, rig_from_args
+    from ..nodes.auth import security_refusal
     from .runner import RunError, print_result, run_graph
 
+    refusal = security_refusal()
+    if refusal is not None:
+        raise CliError(refusal)
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise CliError(f'--domain-id {args.domain_id}: expected 0 to 232')
     rig = rig_from_args(args)  # every config error before any node starts

@@ -171,9 +171,13 @@ def _child_setup() -> None:  # runs in the child between fork and exec
 
 
 def node_command(name: str, params_file: Path | str) -> list[str]:
-    """The command line of one node process."""
+    """The command line of one node process; with ``ROS_SECURITY_ENABLE=true``, its SROS2
+    enclave (config/sros2_policy.xml)."""
+    from ..nodes.auth import enclave_of, security_requested
+
+    enclave = ['--enclave', enclave_of(name)] if security_requested() else []
     return [sys.executable, '-m', f'teleop_ndob_ros.nodes.{name}', '--ros-args',
-            '--params-file', str(params_file)]
+            '--params-file', str(params_file), *enclave]
 
 
 def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
@@ -703,8 +707,11 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
     lockstep = rig.common.timing == 'lockstep'
     procs: list[NodeProcess] = []
     in_process: dict[str, Any] = {}
+    from ..nodes.auth import RUN_ENCLAVE, security_requested
+
     ctx = Context()
     rclpy.init(context=ctx, domain_id=result.domain_id,
+               args=['--ros-args', '--enclave', RUN_ENCLAVE] if security_requested() else None,
                signal_handler_options=SignalHandlerOptions.NO)
     ex = _make_executor(result.executor, ctx)
     coord: CoordinatorNode | None = None

@@ -507,6 +507,12 @@ def run_node(node_class: type[RigNode], args: list[str] | None = None) -> int:
     from rclpy.experimental import EventsExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from .auth import security_refusal
+
+    refusal = security_refusal()  # SROS2 asked of an install without it (docs/security.md)
+    if refusal is not None:
+        print(f'{node_class.node_name}: {refusal}', file=sys.stderr)
+        return 2
     stop: list[int] = []
     previous: dict[int, Any] = {}
 

@@ -3,7 +3,9 @@
      Least privilege: each enclave may publish only the topics its node produces; only the
      ttc enclave may write the slave's torque command. Generate the DDS artifacts with
        ros2 security generate_artifacts -k $ROS_SECURITY_KEYSTORE -p config/sros2_policy.xml
-     and start each node with  -\-ros-args -\-enclave /teleop/<node>.
+     and start each node with  -\-ros-args -\-enclave /teleop/<node>  (teleop-ndob run does
+     this itself when ROS_SECURITY_ENABLE=true, and uses /teleop/run for its own context).
+     The PyPI Fast DDS has no security plugins: see docs/security.md.
      Topic names are relative to the profile's namespace (ns="/" here; change it if you
      push the rig into a namespace). -->
 <policy version="0.2.0">

@@ -202,7 +202,7 @@ def test_allow_external_commanders_applies_an_outsiders_command(ros_context, exe
     assert not node.rejected
 
 
-def test_ttc_takes_no_master_state_or_estimate_from_an_outsider(ros_context, executor,
+def test_ttc_takes_no_master_slave_state_or_estimate_from_an_outsider(ros_context, executor,
                                                                 tmp_path, key_file):
     from teleop_ndob_ros.nodes.ttc import TtcNode
 
@@ -212,7 +212,7 @@ def test_ttc_takes_no_master_state_or_estimate_from_an_outsider(ros_context, exe
     player = Player(ros_context, 'intruder')
     executor.add_node(player)
     for t in (topics.MASTER_STATE, topics.MASTER_ACCEL, topics.DISTURBANCE_ESTIMATE,
-              topics.CLOCK):
+              topics.SLAVE_STATE, topics.CLOCK):
         player.pub(t)
     wait_matched(executor, [node, player])
     player.clock(node.start_ns)
@@ -221,10 +221,13 @@ def test_ttc_takes_no_master_state_or_estimate_from_an_outsider(ros_context, exe
                        [0.0, 0.0])
     player.array(topics.MASTER_ACCEL, [0.0, 0.0])
     player.joint_state(topics.DISTURBANCE_ESTIMATE, s0, J, effort=[5.0, 5.0])
+    player.joint_state(topics.SLAVE_STATE, s0, J, [0.1, 0.2], [0.0, 0.0], [0.0, 0.0])
     want = {f'rejected.{t.name}.unauthenticated': 1
-            for t in (topics.MASTER_STATE, topics.MASTER_ACCEL, topics.DISTURBANCE_ESTIMATE)}
+            for t in (topics.MASTER_STATE, topics.MASTER_ACCEL, topics.DISTURBANCE_ESTIMATE,
+                      topics.SLAVE_STATE)}
     wait_for(lambda: node.rejected == want, 10.0, what=str(want), spin=spinner(executor))
     assert node.master is None and node.estimate is None and node._acc_latest is None
+    assert node.slave is None
     # an outsider's message is not the rig's k-th: the count pairing is untouched
     assert node._master_received == 0 and node._acc_received == 0
 
@@ -260,7 +263,8 @@ class _Outsider:
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node = Player(self.ctx, 'intruder')
-        for t in (topics.SLAVE_COMMAND, topics.MASTER_STATE, topics.DISTURBANCE_ESTIMATE):
+        for t in (topics.SLAVE_COMMAND, topics.MASTER_STATE, topics.DISTURBANCE_ESTIMATE,
+                  topics.SLAVE_STATE):
             self.node.pub(t)
         self.sent = 0
 
@@ -272,6 +276,9 @@ class _Outsider:
         self.node.array(topics.SLAVE_COMMAND, [777.0, -777.0])
         self.node.joint_state(topics.MASTER_STATE, stamp, J, [0.0, 0.0], [0.0, 0.0])
         self.node.joint_state(topics.DISTURBANCE_ESTIMATE, stamp, J, effort=[50.0, 50.0])
+        # a slave state one step ahead, as slave_sim would publish it next
+        self.node.joint_state(topics.SLAVE_STATE, stamp + coord.period_ns, J, [1.0, 1.0],
+                              [0.0, 0.0], [0.0, 0.0])
         self.sent += 1
 
     def close(self) -> None:
@@ -321,15 +328,20 @@ def test_outsiders_neither_steer_nor_clock_a_lockstep_run(tmp_path: Path) -> Non
     assert outsider[0].sent > 0 and rejected.get('unauthenticated', 0) > 0
     offline = simulate_discrete(loop_setup(rig))
     assert res.steps == len(offline.t)  # the outsider's commands advanced nothing
-    with BagReader(bag) as r:
-        slave = r.joint_states(topics.SLAVE_STATE.name)
+    with BagReader(bag) as r:  # the bag holds the outsider's messages too: nothing hidden
+        states = [parse_joint_state(m.data) for m in r.messages([topics.SLAVE_STATE.name])]
+    rig_states = [m for m in states if m.frame_id.startswith(auth.TAG_PREFIX)]
+    assert len(states) > len(rig_states)
     # every sample of the slave is the offline run's: no outsider torque was applied
-    assert slave.position.shape == offline.q.shape
-    np.testing.assert_allclose(slave.position, offline.q, rtol=0, atol=1e-9)
-    assert not np.any(np.abs(slave.effort) == 777.0)
+    position = np.array([m.position for m in rig_states])
+    effort = np.array([m.effort for m in rig_states])
+    assert position.shape == offline.q.shape
+    np.testing.assert_allclose(position, offline.q, rtol=0, atol=1e-9)
+    assert not np.any(np.abs(effort) == 777.0)
     diag = _final_diagnostics(bag)
     assert int(diag['slave_sim'][f'rejected.{CMD}.unauthenticated']) > 0
     assert '/intruder' in diag['slave_sim'][f'outsiders.{CMD}']
-    for t in (topics.MASTER_STATE, topics.DISTURBANCE_ESTIMATE):
+    for t in (topics.MASTER_STATE, topics.DISTURBANCE_ESTIMATE, topics.SLAVE_STATE):
         assert int(diag['ttc'][f'rejected.{t.name}.unauthenticated']) > 0
         assert '/intruder' in diag['ttc'][f'outsiders.{t.name}']
+    assert int(diag['ndob'][f'rejected.{topics.SLAVE_STATE.name}.unauthenticated']) > 0

@@ -635,7 +635,8 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     try:
         params_file = write_params_file(rig, tmp / 'params.yaml')
         signer = _add_auth(params_file, tmp, allow_external=allow_external_commanders,
-                           master_replay=master_bag is not None)
+                           master_replay=master_bag is not None,
+                           slave_external=slave == 'external')
         result.params_file = str(params_file)
         bag = Path(record_dir).absolute() if record_dir is not None else tmp / 'bag'
         record = run_record(rig, scenario=scenario, argv=argv if argv is not None else sys.argv,
@@ -662,15 +663,17 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     return result
 
 
-def _add_auth(params_file: Path, tmp: Path, *, allow_external: bool, master_replay: bool
-              ) -> Any:
+def _add_auth(params_file: Path, tmp: Path, *, allow_external: bool, master_replay: bool,
+              slave_external: bool) -> Any:
     """A new run key in ``tmp`` (0600), its path in the params file (nodes/auth.py); the
     signer for the coordinator. A replayed master's messages carry the tags of the run that
-    recorded them, so its topics are exempt."""
+    recorded them, and an external slave driver tags nothing: their topics are exempt."""
     from ..nodes import auth
 
     key_file = auth.new_key_file(tmp)
     exempt = [topics.MASTER_STATE.name, topics.MASTER_ACCEL.name] if master_replay else []
+    if slave_external:
+        exempt.append(topics.SLAVE_STATE.name)
     auth.add_to_params_file(params_file, key_file=key_file, allow_external=allow_external,
                             exempt=exempt)
     return auth.Signer(auth.read_key_file(key_file))
@@ -926,12 +929,18 @@ def _step(ex: Any, coord: CoordinatorNode, recorder: Any, procs: Sequence[NodePr
             return
         if coord.stalled(now, step_timeout_s):
             counts = {name: c.received for name, c in recorder.counters().items()}
+            # the recorder counts outsiders' messages too; the coordinator only the rig's
+            counts['/' + topics.SLAVE_COMMAND.name] = coord.commands
             node, topic = blame(counts, coord.k, chain_)
             t = coord.k * coord.period_ns / NS
             result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) timed out after '
                             f'{step_timeout_s:g} s: {node} did not publish {topic} '
                             f'(received {counts.get("/" + topic, 0)} of {coord.k + 1})')
             result.failed_node = node
+            if coord.rejected:
+                reasons = ', '.join(f'{r}: {n}' for r, n in sorted(coord.rejected.items()))
+                result.error += (f'; messages on {topics.SLAVE_COMMAND.name} not from the '
+                                 f'rig were ignored ({reasons})')
             tail = next((p.log_tail() for p in procs if p.name == node), '')
             if tail:
                 result.error += f'; its last output:\n{tail}'

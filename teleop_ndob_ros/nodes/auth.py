@@ -4,8 +4,9 @@ Any process on the run's domain can publish on the rig's topics, and rclpy 7.1.6
 subscriber nothing about who sent a message (``MessageInfo`` holds timestamps and sequence
 numbers, no publisher GID; the EventsExecutor cannot even deliver it). So the rig's own
 publishers tag their messages with a MAC under a per-run key, and the receivers that act on
-them (``slave_sim`` on commands, ``ttc`` on the master state, master acceleration and
-estimate, the coordinator's lockstep count) accept a message only when its tag is valid and
+them (``slave_sim`` on commands, ``ttc`` on the master state, master acceleration,
+estimate and slave state, ``ndob`` on the slave state, the coordinator's lockstep count)
+accept a message only when its tag is valid and
 its stamp is newer than the last one accepted (a recorded message replayed is refused).
 
 **The key.** ``teleop-ndob run`` makes 32 random bytes per run, writes them (hex) to a 0600

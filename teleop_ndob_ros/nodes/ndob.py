@@ -30,7 +30,10 @@ from ..scenario import arm, matrix
 from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import JointStateReader, JointStateWriter, StampCheck, parse_joint_state
-from .qos import pub_qos, sub_qos
+from .qos import pub_qos
+
+#: the rig's node that publishes the slave state (an external driver's is exempt).
+SLAVES = ('slave_sim',)
 
 
 class NdobNode(RigNode):
@@ -64,17 +67,22 @@ class NdobNode(RigNode):
         self._pub = self.create_publisher(JointState, topics.DISTURBANCE_ESTIMATE.name,
                                           pub_qos(topics.DISTURBANCE_ESTIMATE))
         self._out = JointStateWriter(JointState, self.common.joints, fields=('effort',))
-        self.auth = NodeAuth(self)  # tags the estimate for the ttc (nodes/auth.py)
+        # tags the estimate for the ttc, takes slave states only from the rig (nodes/auth.py)
+        self.auth = NodeAuth(self)
+        self._slave_auth = self.auth.verifier(topics.SLAVE_STATE.name)
         self.create_subscription(JointState, topics.SLAVE_STATE.name,
                                  self.guarded(topics.SLAVE_STATE.name, self._on_slave_state),
-                                 sub_qos(topics.SLAVE_STATE), raw=True)
+                                 self.auth.qos(topics.SLAVE_STATE, lockstep=self.lockstep),
+                                 raw=True)
 
     def _on_slave_state(self, data: bytes) -> None:
         msg = parse_joint_state(data)
+        self.auth.check_joint_state(self._slave_auth, msg, SLAVES)
         q, qd, effort = self._reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._stamps, stamp)
         self._stamps.accept(stamp)
+        self._slave_auth.accept(stamp)
         assert q is not None and qd is not None and effort is not None
         if self.lockstep:
             self._process(stamp, q, qd, effort)

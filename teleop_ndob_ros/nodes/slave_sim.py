@@ -91,7 +91,9 @@ class SlaveSimNode(RigNode):
         if not math.isfinite(float(d @ d)):
             raise DivergenceError(f'disturbance profile gave {d.tolist()} N m at t = '
                                   f'{self.t_of(k):.6f} s: expected finite values')
-        self._state_pub.publish(self._state_out.write(stamp, self.arm.q, self.arm.qd, effort))
+        msg = self._state_out.write(stamp, self.arm.q, self.arm.qd, effort)
+        self.auth.tag_joint_state(topics.SLAVE_STATE.name, self._state_out, stamp)
+        self._state_pub.publish(msg)
         self._dist_pub.publish(self._dist_out.write(stamp, effort=d))
         self.k = k
 

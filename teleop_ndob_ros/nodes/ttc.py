@@ -43,13 +43,14 @@ from .convert import (
     parse_joint_state,
     vector,
 )
-from .qos import pub_qos, sub_qos
+from .qos import pub_qos
 
 #: accelerations kept for count pairing (only the newest few can ever pair).
 _ACC_KEEP = 8
 #: the rig's nodes that publish the master topics (simulated or replayed) and the estimate.
 MASTERS = ('master_sim', 'master_replay')
 OBSERVERS = ('ndob',)
+SLAVES = ('slave_sim',)  # an external driver's slave state is exempt
 
 
 class _Sample:
@@ -120,16 +121,16 @@ class TtcNode(RigNode):
         self._master_auth = self.auth.verifier(topics.MASTER_STATE.name)
         self._acc_auth = self.auth.verifier(topics.MASTER_ACCEL.name)
         self._est_auth = self.auth.verifier(topics.DISTURBANCE_ESTIMATE.name)
+        self._slave_auth = self.auth.verifier(topics.SLAVE_STATE.name)
 
-        def sub(topic: topics.Topic, msg_type: type, fn: Any, checked: bool = True) -> None:
-            qos = self.auth.qos(topic, lockstep=self.lockstep) if checked else sub_qos(topic)
+        def sub(topic: topics.Topic, msg_type: type, fn: Any) -> None:
             self.create_subscription(msg_type, topic.name, self.guarded(topic.name, fn),
-                                     qos, raw=True)
+                                     self.auth.qos(topic, lockstep=self.lockstep), raw=True)
 
         sub(topics.MASTER_STATE, JointState, self._on_master_state)
         if self.source == 'topic':
             sub(topics.MASTER_ACCEL, Float64MultiArray, self._on_master_accel)
-        sub(topics.SLAVE_STATE, JointState, self._on_slave_state, checked=False)
+        sub(topics.SLAVE_STATE, JointState, self._on_slave_state)
         if p.use_observer:
             sub(topics.DISTURBANCE_ESTIMATE, JointState, self._on_estimate)
 
@@ -175,10 +176,12 @@ class TtcNode(RigNode):
 
     def _on_slave_state(self, data: bytes) -> None:
         msg = parse_joint_state(data)
+        self.auth.check_joint_state(self._slave_auth, msg, SLAVES)
         q, qd, _ = self._slave_reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._slave_stamps, stamp)
         self._slave_stamps.accept(stamp)
+        self._slave_auth.accept(stamp)
         assert q is not None and qd is not None
         norm = math.sqrt(float(q @ q + qd @ qd))
         if not norm <= self.params.max_state_norm:

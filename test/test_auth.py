@@ -345,3 +345,57 @@ def test_outsiders_neither_steer_nor_clock_a_lockstep_run(tmp_path: Path) -> Non
         assert int(diag['ttc'][f'rejected.{t.name}.unauthenticated']) > 0
         assert '/intruder' in diag['ttc'][f'outsiders.{t.name}']
     assert int(diag['ndob'][f'rejected.{topics.SLAVE_STATE.name}.unauthenticated']) > 0
+
+
+def _realtime_run_with_outsider(tmp_path: Path, **kw: Any) -> tuple[Any, np.ndarray, int]:
+    """A 3 s realtime run at 100 Hz with an outsider commanding [777, -777] every poll;
+    -> (result, the recorded slave efforts, commands the outsider sent)."""
+    from teleop_ndob_ros.bag import BagReader
+    from teleop_ndob_ros.domains import leased_domain
+    from teleop_ndob_ros.graph.runner import run_graph
+
+    rig = rig_for('paper', common={'duration_s': 3.0, 'timing': 'realtime', 'rate_hz': 100.0})
+    bag = tmp_path / 'rt'
+    sent = [0]
+    with leased_domain() as did:
+        import rclpy
+        from rclpy.context import Context
+
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=did)
+        intruder = Player(ctx, 'intruder')
+        pub = intruder.pub(topics.SLAVE_COMMAND)
+
+        def on_poll(_coord: Any) -> None:
+            if pub.get_subscription_count() > 0:
+                intruder.array(topics.SLAVE_COMMAND, [777.0, -777.0])
+                sent[0] += 1
+
+        try:
+            res = run_graph(rig, domain_id=did, record_dir=bag, quiet=True, on_poll=on_poll,
+                            **kw)
+        finally:
+            intruder.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+    with BagReader(bag) as r:
+        effort = r.joint_states(topics.SLAVE_STATE.name).effort
+    return res, effort, sent[0]
+
+
+@pytest.mark.ros
+def test_realtime_an_outsiders_torque_is_never_applied(tmp_path: Path) -> None:
+    res, effort, sent = _realtime_run_with_outsider(tmp_path)
+    assert res.ok, res.error
+    assert sent > 10 and len(effort) > 0, (sent, len(effort))
+    assert not np.any(np.all(effort == [777.0, -777.0], axis=1))
+    diag = _final_diagnostics(tmp_path / 'rt')
+    assert int(diag['slave_sim'][f'rejected.{CMD}.unauthenticated']) > 0
+
+
+@pytest.mark.ros
+def test_realtime_allow_external_commanders_applies_the_outsiders_torque(tmp_path: Path
+                                                                         ) -> None:
+    _, effort, sent = _realtime_run_with_outsider(tmp_path, allow_external_commanders=True)
+    assert sent > 10, sent
+    # the slave applies the newest command at each tick: some of them are the outsider's
+    assert np.any(np.all(effort == [777.0, -777.0], axis=1))

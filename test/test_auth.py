@@ -171,7 +171,7 @@ def test_slave_sim_applies_only_the_rigs_commands(ros_context, executor, tmp_pat
     forged = _tagged_command(signer, node.start_ns, [1.0, 2.0])
     forged.data = [777.0, -777.0]  # a rig command with its torque replaced
     key = f'rejected.{CMD}.unauthenticated'
-    # one at a time: the command subscription keeps only the newest message (depth 1)
+    # one at a time, each counted before the next
     for i, msg in enumerate([_tagged_command(None, 0, [777.0, -777.0]), forged], 1):
         pub.publish(msg)
         wait_for(lambda i=i: node.rejected.get(key) == i, 10.0, what=key,

@@ -64,12 +64,6 @@ NAME_OUTSIDERS_EVERY_S = 2.0
 _Q = struct.Struct('<q')
 
 
-#: lockstep: the reader depth of a checked input. The graph is paced (one rig message per
-#: topic per step), so the deeper queue adds no latency; at depth 1 an outsider's message
-#: arriving before the executor took the rig's one displaced it and stalled the step.
-LOCKSTEP_CHECKED_DEPTH = 16
-
-
 class AuthError(ParamError):
     """The run's key file is missing, unreadable, readable by others or malformed."""
 
@@ -288,16 +282,21 @@ class NodeAuth:
 
     def qos(self, topic: Any, *, lockstep: bool) -> Any:
         """The subscription QoS of a checked input (a :class:`~teleop_ndob_ros.topics.Topic`):
-        the topic's, deeper in lockstep with a key (:data:`LOCKSTEP_CHECKED_DEPTH`)."""
-        from rclpy.qos import QoSProfile
+        the topic's, but KEEP_ALL in lockstep with a key. The graph is paced (one rig
+        message per topic per step), so the queue adds no latency; with KEEP_LAST an
+        outsider's messages arriving before the executor took the rig's one displaced it and
+        stalled the step (an outsider flooding at 2,000 msg/s stopped a run at step 76 with
+        a depth of 16). KEEP_ALL holds every message up to the middleware's resource limit,
+        and a flood then only slows the step down while each outsider message is rejected."""
+        from rclpy.qos import HistoryPolicy, QoSProfile
 
         from .qos import sub_qos
 
         q = sub_qos(topic)
         if not lockstep or self.signer is None:
             return q
-        return QoSProfile(history=q.history, depth=max(q.depth, LOCKSTEP_CHECKED_DEPTH),
-                          reliability=q.reliability, durability=q.durability)
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=q.reliability,
+                          durability=q.durability)
 
     def verifier(self, topic: str) -> Verifier:
         """A :class:`Verifier` for one subscribed topic."""

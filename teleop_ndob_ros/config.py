@@ -197,16 +197,17 @@ def _check_semantics(rig: RigParams, path: Path, scenario: str) -> None:
 
     where = f'{path} (scenario {scenario!r})'
     n = len(rig.common.joints)
+    h_s = 1.0 / rig.common.rate_hz  # the gains must suit the sample rate (issue 16.8)
     for key, value in (('ndob.L', rig.ndob.L), ('ttc.p1', rig.ttc.p1), ('ttc.p2', rig.ttc.p2)):
         if len(value) != n * n:
             raise ConfigError(f'{where}: {key}: expected {n * n} values ({n}x{n} for {n} '
                               f'joints, row-major), got {len(value)}: {list(value)}')
     try:
-        validate_observer_gain(rig.ndob.L, n)
+        validate_observer_gain(rig.ndob.L, n, h_s)
     except CoreError as exc:
         raise ConfigError(f'{where}: ndob.L = {list(rig.ndob.L)}: {exc}') from None
     try:
-        validate_tracking_gains(rig.ttc.p1, rig.ttc.p2, n)
+        validate_tracking_gains(rig.ttc.p1, rig.ttc.p2, n, h_s)
     except CoreError as exc:
         raise ConfigError(f'{where}: ttc.p1/p2 = {list(rig.ttc.p1)}/{list(rig.ttc.p2)}: '
                           f'{exc}') from None

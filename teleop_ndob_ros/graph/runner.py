@@ -171,9 +171,13 @@ def _child_setup() -> None:  # runs in the child between fork and exec
 
 
 def node_command(name: str, params_file: Path | str) -> list[str]:
-    """The command line of one node process."""
+    """The command line of one node process; with ``ROS_SECURITY_ENABLE=true``, its SROS2
+    enclave (config/sros2_policy.xml)."""
+    from ..nodes.auth import enclave_of, security_requested
+
+    enclave = ['--enclave', enclave_of(name)] if security_requested() else []
     return [sys.executable, '-m', f'teleop_ndob_ros.nodes.{name}', '--ros-args',
-            '--params-file', str(params_file)]
+            '--params-file', str(params_file), *enclave]
 
 
 def child_env(domain_id: int, log_dir: Path | None = None) -> dict[str, str]:
@@ -550,6 +554,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
               step_timeout_s: float = STEP_TIMEOUT_S, graph_timeout_s: float = GRAPH_TIMEOUT_S,
               allow_restart: bool = False, t_from_s: float | None = None, quiet: bool = False,
               argv: Sequence[str] | None = None, home: bool = False,
+              allow_external_commanders: bool = False,
               on_started: Callable[[dict[str, Any]], None] | None = None,
               on_poll: Callable[[CoordinatorNode], None] | None = None) -> RunResult:
     """Run the graph once; see the module docstring.
@@ -571,6 +576,9 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     :param allow_restart: a node process that exits is reported, not fatal (it can be
         restarted by hand on the same domain with the same params file).
     :param home: move the slave to ``master_sim.home_q_rad`` first (:func:`master_start`).
+    :param allow_external_commanders: the rig's nodes also accept untagged messages from
+        publishers outside the rig (nodes/auth.py); the lockstep clock still advances only
+        on the rig's own commands.
     :param on_started: called once stepping starts with ``{'domain_id', 'params_file',
         'pids': {node: pid}}`` (tests).
     :param on_poll: called every :data:`POLL_S` while stepping (tests, benchmarks).
@@ -633,6 +641,9 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     progress = Progress(not quiet)
     try:
         params_file = write_params_file(rig, tmp / 'params.yaml')
+        signer = _add_auth(params_file, tmp, allow_external=allow_external_commanders,
+                           master_replay=master_bag is not None,
+                           slave_external=slave == 'external')
         result.params_file = str(params_file)
         bag = Path(record_dir).absolute() if record_dir is not None else tmp / 'bag'
         record = run_record(rig, scenario=scenario, argv=argv if argv is not None else sys.argv,
@@ -646,7 +657,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
              params_file=params_file, bag=bag, overwrite=overwrite, record=record,
              step_timeout_s=step_timeout_s, graph_timeout_s=graph_timeout_s,
              allow_restart=allow_restart, on_started=on_started, on_poll=on_poll,
-             recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError))
+             signer=signer, recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError))
         if bag.exists():
             _analyse(result, bag, rig, t_from_s)
         result.bag_path = str(bag) if record_dir is not None else None
@@ -672,6 +683,22 @@ def master_start(rig: RigParams, *, slave: str, home: bool) -> RigParams:
     return rig if new == m else dataclasses.replace(rig, master_sim=new)
 
 
+def _add_auth(params_file: Path, tmp: Path, *, allow_external: bool, master_replay: bool,
+              slave_external: bool) -> Any:
+    """A new run key in ``tmp`` (0600), its path in the params file (nodes/auth.py); the
+    signer for the coordinator. A replayed master's messages carry the tags of the run that
+    recorded them, and an external slave driver tags nothing: their topics are exempt."""
+    from ..nodes import auth
+
+    key_file = auth.new_key_file(tmp)
+    exempt = [topics.MASTER_STATE.name, topics.MASTER_ACCEL.name] if master_replay else []
+    if slave_external:
+        exempt.append(topics.SLAVE_STATE.name)
+    auth.add_to_params_file(params_file, key_file=key_file, allow_external=allow_external,
+                            exempt=exempt)
+    return auth.Signer(auth.read_key_file(key_file))
+
+
 def _analyse(result: RunResult, bag: Path, rig: RigParams, t_from_s: float | None) -> None:
     from ..analysis.metrics import bag_metrics
 
@@ -693,8 +720,8 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
          master_bag: str | None, tmp: Path, params_file: Path, bag: Path, overwrite: bool,
          record: dict[str, str], step_timeout_s: float, graph_timeout_s: float,
          allow_restart: bool, on_started: Callable[[dict[str, Any]], None] | None,
-         on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...]
-         ) -> None:
+         on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...],
+         signer: Any = None) -> None:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -703,8 +730,11 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
     lockstep = rig.common.timing == 'lockstep'
     procs: list[NodeProcess] = []
     in_process: dict[str, Any] = {}
+    from ..nodes.auth import RUN_ENCLAVE, security_requested
+
     ctx = Context()
     rclpy.init(context=ctx, domain_id=result.domain_id,
+               args=['--ros-args', '--enclave', RUN_ENCLAVE] if security_requested() else None,
                signal_handler_options=SignalHandlerOptions.NO)
     ex = _make_executor(result.executor, ctx)
     coord: CoordinatorNode | None = None
@@ -731,7 +761,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                 return c.received if c is not None else 0
 
             coord = CoordinatorNode(rig, context=ctx, recorded=recorded,
-                                    gate_estimate='ndob' in nodes)
+                                    gate_estimate='ndob' in nodes, signer=signer)
             ex.add_node(coord)
             if master_bag is not None:
                 from ..analysis.replay import make_master_replay
@@ -928,12 +958,18 @@ def _step(ex: Any, coord: CoordinatorNode, recorder: Any, procs: Sequence[NodePr
             return
         if coord.stalled(now, step_timeout_s):
             counts = {name: c.received for name, c in recorder.counters().items()}
+            # the recorder counts outsiders' messages too; the coordinator only the rig's
+            counts['/' + topics.SLAVE_COMMAND.name] = coord.commands
             node, topic = blame(counts, coord.k, chain_)
             t = coord.k * coord.period_ns / NS
             result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) timed out after '
                             f'{step_timeout_s:g} s: {node} did not publish {topic} '
                             f'(received {counts.get("/" + topic, 0)} of {coord.k + 1})')
             result.failed_node = node
+            if coord.rejected:
+                reasons = ', '.join(f'{r}: {n}' for r, n in sorted(coord.rejected.items()))
+                result.error += (f'; messages on {topics.SLAVE_COMMAND.name} not from the '
+                                 f'rig were ignored ({reasons})')
             tail = next((p.log_tail() for p in procs if p.name == node), '')
             if tail:
                 result.error += f'; its last output:\n{tail}'

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import topics
 from ..core.errors import DivergenceError
@@ -34,6 +34,7 @@ from ..core.homing import HomingMove
 from ..core.plant import SimulatedArm
 from ..params import MasterSimParams
 from ..scenario import arm
+from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import (
     Float64ArrayWriter,
@@ -76,7 +77,8 @@ class MasterSimNode(RigNode):
                                               pub_qos(topics.MASTER_ACCEL))
         self._state_pub = self.create_publisher(JointState, topics.MASTER_STATE.name,
                                                 pub_qos(topics.MASTER_STATE))
-        self._acc_out = Float64ArrayWriter(Float64MultiArray, n)
+        self._acc_out = Float64ArrayWriter(Float64MultiArray, n, MultiArrayDimension)
+        self.auth = NodeAuth(self)  # tags both master topics for the ttc (nodes/auth.py)
         self._state_out = JointStateWriter(JointState, self.common.master_joints)
         self.create_subscription(Float64MultiArray, topics.HUMAN_FORCE.name,
                                  self.guarded(topics.HUMAN_FORCE.name, self._on_force),
@@ -193,15 +195,18 @@ class MasterSimNode(RigNode):
         if not math.isfinite(float(x @ x + qdd @ qdd)):  # NaN/inf (or overflow) anywhere
             raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: x = '
                                   f'{self.arm.x.tolist()}, qdd = {qdd.tolist()}')
-        self._acc_pub.publish(self._acc_out.write(qdd))
-        self._state_pub.publish(self._state_out.write(stamp_ns, self.arm.q, self.arm.qd,
-                                                      effort))
+        acc = self._acc_out.write(qdd)
+        self.auth.tag_array(topics.MASTER_ACCEL.name, self._acc_out, stamp_ns)
+        self._acc_pub.publish(acc)
+        state = self._state_out.write(stamp_ns, self.arm.q, self.arm.qd, effort)
+        self.auth.tag_joint_state(topics.MASTER_STATE.name, self._state_out, stamp_ns)
+        self._state_pub.publish(state)
         self.last_ns = stamp_ns
         self.published += 1
 
     def diagnostic_values(self) -> dict[str, str]:
         out = {'sample': str(self.k), 'phase': self.phase,
-               'published': str(self.published)}
+               'published': str(self.published), **self.auth.diagnostic_values()}
         if self.homing is not None:
             out['homing_duration_s'] = f'{self.homing.duration_s:.3f}'
         return out

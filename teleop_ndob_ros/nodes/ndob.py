@@ -26,12 +26,16 @@ from sensor_msgs.msg import JointState
 
 from .. import topics
 from ..core.errors import CoreError, DivergenceError
-from ..core.ndob import NonlinearDisturbanceObserver
+from ..core.ndob import NonlinearDisturbanceObserver, validate_observer_gain
 from ..params import NdobParams, ParamError
 from ..scenario import arm, matrix
+from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import JointStateReader, JointStateWriter, StampCheck, parse_joint_state
-from .qos import pub_qos, sub_qos
+from .qos import pub_qos
+
+#: the rig's node that publishes the slave state (an external driver's is exempt).
+SLAVES = ('slave_sim',)
 
 
 class NdobNode(RigNode):
@@ -48,6 +52,8 @@ class NdobNode(RigNode):
         super().__init__(**kwargs)
         p = self.params
         try:
+            # the gain must suit the sample rate (16.8)
+            validate_observer_gain(matrix(p.L), len(self.common.joints), self.h_s)
             self.observer = NonlinearDisturbanceObserver(arm(p.nominal), matrix(p.L),
                                                          variable_h=not self.lockstep)
         except CoreError as exc:
@@ -64,16 +70,22 @@ class NdobNode(RigNode):
         self._pub = self.create_publisher(JointState, topics.DISTURBANCE_ESTIMATE.name,
                                           pub_qos(topics.DISTURBANCE_ESTIMATE))
         self._out = JointStateWriter(JointState, self.common.joints, fields=('effort',))
+        # tags the estimate for the ttc, takes slave states only from the rig (nodes/auth.py)
+        self.auth = NodeAuth(self)
+        self._slave_auth = self.auth.verifier(topics.SLAVE_STATE.name)
         self.create_subscription(JointState, topics.SLAVE_STATE.name,
                                  self.guarded(topics.SLAVE_STATE.name, self._on_slave_state),
-                                 sub_qos(topics.SLAVE_STATE), raw=True)
+                                 self.auth.qos(topics.SLAVE_STATE, lockstep=self.lockstep),
+                                 raw=True)
 
     def _on_slave_state(self, data: bytes) -> None:
         msg = parse_joint_state(data)
+        self.auth.check_joint_state(self._slave_auth, msg, SLAVES)
         q, qd, effort = self._reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._stamps, stamp)
         self._stamps.accept(stamp)
+        self._slave_auth.accept(stamp)
         assert q is not None and qd is not None and effort is not None
         self._process(stamp, q, qd, effort)
         if self.lockstep:
@@ -105,14 +117,16 @@ class NdobNode(RigNode):
         self.d_hat = d_hat
         self.last_stamp_ns = stamp
         self._q, self._qd = q, qd
-        self._pub.publish(self._out.write(stamp, effort=d_hat))
+        msg = self._out.write(stamp, effort=d_hat)
+        self.auth.tag_joint_state(topics.DISTURBANCE_ESTIMATE.name, self._out, stamp)
+        self._pub.publish(msg)
 
     def on_live_params(self, values: dict[str, Any]) -> None:
         if 'L' in values:
-            self.observer.set_gain(values['L'], self._q, self._qd)
+            self.observer.set_gain(values['L'], self._q, self._qd, h_s=self.h_s)
 
     def diagnostic_values(self) -> dict[str, str]:
-        out = {'observer_restarts': str(self.resets)}
+        out = {'observer_restarts': str(self.resets), **self.auth.diagnostic_values()}
         if self.d_hat is not None:
             out['d_hat_Nm'] = str([round(float(x), 6) for x in self.d_hat])
         return out

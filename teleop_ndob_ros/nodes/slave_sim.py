@@ -33,9 +33,13 @@ from ..core.plant import SimulatedArm
 from ..core.simulation import saturate
 from ..params import SlaveSimParams
 from ..scenario import arm, build_profile
+from .auth import NodeAuth
 from .common import RigNode, run_node
-from .convert import BadInputError, JointStateWriter, parse_float64_array, vector
-from .qos import pub_qos, sub_qos
+from .convert import BadInputError, JointStateWriter, parse_float64_multiarray, vector
+from .qos import pub_qos
+
+#: the rig's node that publishes commands.
+COMMANDERS = ('ttc',)
 
 
 class SlaveSimNode(RigNode):
@@ -65,6 +69,9 @@ class SlaveSimNode(RigNode):
         self.watchdog_active = False
         self.commands_applied = 0
         self.samples = 0  # realtime: states published
+        # Commands count only when the rig's ttc tagged them (nodes/auth.py, issue 16.6).
+        self.auth = NodeAuth(self)
+        self._cmd_auth = self.auth.verifier(topics.SLAVE_COMMAND.name)
         self._state_pub = self.create_publisher(JointState, topics.SLAVE_STATE.name,
                                                 pub_qos(topics.SLAVE_STATE))
         self._dist_pub = self.create_publisher(JointState, topics.DISTURBANCE.name,
@@ -73,7 +80,8 @@ class SlaveSimNode(RigNode):
         self._dist_out = JointStateWriter(JointState, self.common.joints, fields=('effort',))
         self.create_subscription(Float64MultiArray, topics.SLAVE_COMMAND.name,
                                  self.guarded(topics.SLAVE_COMMAND.name, self._on_command),
-                                 sub_qos(topics.SLAVE_COMMAND), raw=True)
+                                 self.auth.qos(topics.SLAVE_COMMAND, lockstep=self.lockstep),
+                                 raw=True)
 
     def _publish(self, k: int, effort: np.ndarray) -> None:
         self._publish_at(self.stamp_of(k), self.t_of(k), effort)
@@ -88,7 +96,9 @@ class SlaveSimNode(RigNode):
         if not math.isfinite(float(d @ d)):
             raise DivergenceError(f'disturbance profile gave {d.tolist()} N m at t = '
                                   f'{t:.6f} s: expected finite values')
-        self._state_pub.publish(self._state_out.write(stamp, self.arm.q, self.arm.qd, effort))
+        msg = self._state_out.write(stamp, self.arm.q, self.arm.qd, effort)
+        self.auth.tag_joint_state(topics.SLAVE_STATE.name, self._state_out, stamp)
+        self._state_pub.publish(msg)
         self._dist_pub.publish(self._dist_out.write(stamp, effort=d))
 
     # -- lockstep ------------------------------------------------------------------------
@@ -98,7 +108,10 @@ class SlaveSimNode(RigNode):
 
     def _on_command(self, data: bytes) -> None:
         # The command is in `joints` order, the order this node works in: no reordering.
-        tau = vector(parse_float64_array(data), self.n, 'data')
+        labels, raw = parse_float64_multiarray(data)
+        stamp = self.auth.check_array(self._cmd_auth, labels, raw, COMMANDERS)
+        tau = vector(raw, self.n, 'data')
+        self._cmd_auth.accept(stamp)
         if not self.lockstep:
             self._cmd = tau
             self._cmd_arrival_ns = time.monotonic_ns()
@@ -150,7 +163,8 @@ class SlaveSimNode(RigNode):
     def diagnostic_values(self) -> dict[str, str]:
         return {'sample': str(self.k if self.lockstep else self.samples),
                 'commands_applied': str(self.commands_applied),
-                'watchdog_active': str(self.watchdog_active).lower()}
+                'watchdog_active': str(self.watchdog_active).lower(),
+                **self.auth.diagnostic_values()}
 
 
 def main(args: list[str] | None = None) -> int:

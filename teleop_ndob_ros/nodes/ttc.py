@@ -30,24 +30,26 @@ from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import topics
 from ..core.errors import CoreError, DivergenceError
 from ..core.filters import FilteredDerivative
-from ..core.ttc import TrajectoryTrackingController
+from ..core.ttc import TrajectoryTrackingController, validate_tracking_gains
 from ..params import ParamError, TtcParams
 from ..scenario import arm, matrix
+from .auth import NodeAuth
 from .common import RigNode, run_node
 from .convert import (
+    BadInputError,
     Float64ArrayWriter,
     JointStateReader,
     StampCheck,
-    parse_float64_array,
+    parse_float64_multiarray,
     parse_joint_state,
     vector,
 )
-from .qos import pub_qos, sub_qos
+from .qos import pub_qos
 
 #: accelerations kept for count pairing (only the newest few can ever pair).
 _ACC_KEEP = 8
@@ -55,6 +57,10 @@ _ACC_KEEP = 8
 #: to a slave sample, and slave samples kept to meet their estimate.
 _RT_KEEP = 64
 _RT_SLAVE_KEEP = 16
+#: the rig's nodes that publish the master topics (simulated or replayed) and the estimate.
+MASTERS = ('master_sim', 'master_replay')
+OBSERVERS = ('ndob',)
+SLAVES = ('slave_sim',)  # an external driver's slave state is exempt
 
 
 class _Sample:
@@ -84,6 +90,8 @@ class TtcNode(RigNode):
         super().__init__(**kwargs)
         p = self.params
         try:
+            # the gains must suit the sample rate (16.8)
+            validate_tracking_gains(p.p1, p.p2, len(self.common.joints), self.h_s)
             self.controller = TrajectoryTrackingController(
                 arm(p.nominal), matrix(p.p1), matrix(p.p2), use_observer=p.use_observer,
                 torque_limit_Nm=np.array(p.torque_limit_Nm))
@@ -122,11 +130,17 @@ class TtcNode(RigNode):
         self._est_stamps = StampCheck()
         self._pub = self.create_publisher(Float64MultiArray, topics.SLAVE_COMMAND.name,
                                           pub_qos(topics.SLAVE_COMMAND))
-        self._out = Float64ArrayWriter(Float64MultiArray, n)
+        self._out = Float64ArrayWriter(Float64MultiArray, n, MultiArrayDimension)
+        # Inputs count only when the rig tagged them; commands are tagged (nodes/auth.py).
+        self.auth = NodeAuth(self)
+        self._master_auth = self.auth.verifier(topics.MASTER_STATE.name)
+        self._acc_auth = self.auth.verifier(topics.MASTER_ACCEL.name)
+        self._est_auth = self.auth.verifier(topics.DISTURBANCE_ESTIMATE.name)
+        self._slave_auth = self.auth.verifier(topics.SLAVE_STATE.name)
 
         def sub(topic: topics.Topic, msg_type: type, fn: Any) -> None:
             self.create_subscription(msg_type, topic.name, self.guarded(topic.name, fn),
-                                     sub_qos(topic), raw=True)
+                                     self.auth.qos(topic, lockstep=self.lockstep), raw=True)
 
         sub(topics.MASTER_STATE, JointState, self._on_master_state)
         if self.source == 'topic':
@@ -137,9 +151,13 @@ class TtcNode(RigNode):
 
     # -- inputs --------------------------------------------------------------------------
     def _on_master_accel(self, data: bytes) -> None:
+        labels, raw = parse_float64_multiarray(data)
+        # an outsider's message is not counted: it is not the rig's k-th
+        stamp = self.auth.check_array(self._acc_auth, labels, raw, MASTERS)
         count = self._acc_received
         self._acc_received += 1  # counted even if invalid: pairing is by arrival index
-        qdd = vector(parse_float64_array(data), self.n, 'data')
+        qdd = vector(raw, self.n, 'data')
+        self._acc_auth.accept(stamp)
         self._acc[count] = qdd
         if len(self._acc) > self._acc_keep:
             del self._acc[min(self._acc)]
@@ -152,10 +170,16 @@ class TtcNode(RigNode):
         count = self._master_received
         self._master_received += 1  # counted even if invalid: pairing is by arrival index
         msg = parse_joint_state(data)
+        try:
+            self.auth.check_joint_state(self._master_auth, msg, MASTERS)
+        except BadInputError:
+            self._master_received -= 1  # an outsider's message is not the rig's k-th
+            raise
         q, qd, _ = self._master_reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._master_stamps, stamp)
         self._master_stamps.accept(stamp)
+        self._master_auth.accept(stamp)
         assert q is not None and qd is not None
         if self.source == 'differentiate':
             prev = self.master
@@ -169,10 +193,12 @@ class TtcNode(RigNode):
 
     def _on_slave_state(self, data: bytes) -> None:
         msg = parse_joint_state(data)
+        self.auth.check_joint_state(self._slave_auth, msg, SLAVES)
         q, qd, _ = self._slave_reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._slave_stamps, stamp)
         self._slave_stamps.accept(stamp)
+        self._slave_auth.accept(stamp)
         assert q is not None and qd is not None
         norm = math.sqrt(float(q @ q + qd @ qd))
         if not norm <= self.params.max_state_norm:
@@ -192,10 +218,12 @@ class TtcNode(RigNode):
 
     def _on_estimate(self, data: bytes) -> None:
         msg = parse_joint_state(data)
+        self.auth.check_joint_state(self._est_auth, msg, OBSERVERS)
         _, _, d_hat = self._est_reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(self._est_stamps, stamp)
         self._est_stamps.accept(stamp)
+        self._est_auth.accept(stamp)
         assert d_hat is not None
         self.estimate = _Sample(stamp, d_hat, None, time.monotonic_ns())
         if self.lockstep:
@@ -233,11 +261,15 @@ class TtcNode(RigNode):
 
     def _command(self, s: _Sample, m: _Sample, qdd_m: np.ndarray,
                  d_hat: np.ndarray | None) -> None:
+        """Compute and publish ``τ``, tagged with the slave sample's stamp (the lockstep
+        step; in realtime one command per slave sample, so the tags' stamps increase)."""
         tau = self.controller.torque(s.a, s.b, m.a, m.b, qdd_m, d_hat)
         if not math.isfinite(float(tau @ tau)):
             raise DivergenceError(f'torque {tau.tolist()} N m at t = '
                                   f'{self.t_of_stamp(s.stamp):.6f} s is not finite')
-        self._pub.publish(self._out.write(tau))
+        msg = self._out.write(tau)
+        self.auth.tag_array(topics.SLAVE_COMMAND.name, self._out, s.stamp)
+        self._pub.publish(msg)
         self._last_command_stamp = s.stamp
         self.commands += 1
         if not self.commanding:
@@ -305,11 +337,12 @@ class TtcNode(RigNode):
         c = self.controller
         p1 = values.get('p1', c.p1)
         p2 = values.get('p2', c.p2)
+        validate_tracking_gains(p1, p2, c.n, self.h_s)  # suits the rate (16.8)
         c.set_gains(p1, p2)
 
     def diagnostic_values(self) -> dict[str, str]:
         out = {'commands': str(self.commands), 'commanding': str(self.commanding).lower(),
-               'acceleration_source': self.source}
+               'acceleration_source': self.source, **self.auth.diagnostic_values()}
         if not self.commanding and self.stale_reason:
             out['not_commanding_because'] = self.stale_reason
         if self.pair is not None:

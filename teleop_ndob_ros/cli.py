@@ -9,13 +9,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from . import __version__
+from . import argtypes as at
 from .config import ConfigError, load_config, resolve
 from .params import RigParams
 
@@ -46,10 +46,10 @@ def add_run_options(p: argparse.ArgumentParser, *, rate: bool = True) -> None:
                    help='named scenario of the config file (default: paper)')
     p.add_argument('--no-ndob', action='store_true',
                    help='the TTC does not cancel the estimate (the paper "without observer")')
-    p.add_argument('--duration', type=float, metavar='S', help='run length (s)')
+    p.add_argument('--duration', type=at.duration_s, metavar='S', help='run length (s)')
     if rate:
-        p.add_argument('--rate', type=float, metavar='HZ', help='control rate (Hz)')
-    p.add_argument('--t-from', type=float, metavar='S',
+        p.add_argument('--rate', type=at.rate_hz, metavar='HZ', help='control rate (Hz)')
+    p.add_argument('--t-from', type=at.t_from_s, metavar='S',
                    help='metrics skip the transient before this time (s)')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
 
@@ -68,10 +68,6 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
     overrides: dict[str, dict[str, Any]] = {'common': common}
     if getattr(args, 'no_ndob', False):
         overrides['ttc'] = {'use_observer': False}
-    for name in ('duration', 'rate'):
-        v = getattr(args, name, None)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise CliError(f'--{name} {v}: expected a positive number')
     cfg = load_config(args.config)
     if 'duration_s' in common and 't_from_s' not in common:
         # The file's t_from_s is for its own duration: a shorter run keeps its second half.
@@ -82,7 +78,13 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
             eprint(f'note: --duration {common["duration_s"]:g} is not longer than the '
                    f'scenario t_from_s = {base.common.t_from_s:g}; metrics from '
                    f't = {common["t_from_s"]:g} s (set --t-from to choose)')
-    return resolve(cfg, args.scenario, overrides)
+    rig = resolve(cfg, args.scenario, overrides)
+    c = rig.common
+    steps = round(c.duration_s * c.rate_hz)
+    if steps > at.MAX_STEPS:
+        raise CliError(f'duration {c.duration_s:g} s at {c.rate_hz:g} Hz = {steps:,} steps: '
+                       f'expected at most {at.MAX_STEPS:,} (shorten --duration or lower --rate)')
+    return rig
 
 
 def format_metrics_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -131,9 +133,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from .core.simulation import simulate_continuous, simulate_discrete
     from .scenario import loop_setup, result_metrics
 
-    if args.delay_steps < 0:
-        raise CliError(f'--delay-steps {args.delay_steps}: expected >= 0')
     rig = rig_from_args(args)
+    setup = loop_setup(rig, delay_steps=0)
+    if args.delay_steps > setup.steps:
+        raise CliError(f"--delay-steps {args.delay_steps}: expected at most the run's "
+                       f'{setup.steps} steps ({rig.common.duration_s:g} s at '
+                       f'{rig.common.rate_hz:g} Hz); a longer delay never delivers a command')
     setup = loop_setup(rig, delay_steps=args.delay_steps)
     mode = 'continuous' if args.continuous else 'discrete'
     eprint(f'simulate: {args.scenario}, {mode}, {rig.common.duration_s} s at '
@@ -182,14 +187,15 @@ def cmd_bound(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = at.OneLineParser(
         prog='teleop-ndob', description='NDOB + TTC tele-operation rig (Lichiardopol et al.)')
     parser.add_argument('--version', action='version', version=f'%(prog)s {__version__}')
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
 
     p = sub.add_parser('simulate', help='offline simulation of the whole loop')
     add_run_options(p)
-    p.add_argument('--delay-steps', type=int, default=0, metavar='N',
+    p.add_argument('--delay-steps', type=at.bounded_int(0, at.MAX_STEPS), default=0,
+                   metavar='N',
                    help='hold each command back N samples (models graph latency)')
     p.add_argument('--continuous', action='store_true',
                    help='continuous-time reference (solve_ivp) instead of the sampled loop')

@@ -13,6 +13,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from .. import argtypes as at
 from ..bag.errors import BagError
 from ..config import ConfigError
 
@@ -78,13 +79,18 @@ def cmd_plot(args: argparse.Namespace) -> int:
 # -- replay -----------------------------------------------------------------------------------
 #: ``ros2 bag play --clock`` without a value publishes at this rate (Hz).
 DEFAULT_CLOCK_HZ = 40.0
+#: ``--clock`` (0 = off) and ``--rate``: beyond these a playback starves or never ends.
+CLOCK_HZ = at.finite_float(0.0, 1000.0, unit='Hz; 0 = off')
+REPLAY_RATE = at.finite_float(0.001, 1000.0, unit='x real time')
+#: ``plot --dpi``: 600 dpi draws a 6.4 x 4.8 in figure on 11 Mpx.
+PLOT_DPI = at.finite_float(10.0, 600.0, unit='dots per inch')
 
 
 def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     """The ``ros2 bag play`` flags we support (same names, same meaning)."""
     p.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
-    p.add_argument('-r', '--rate', type=float, default=1.0,
-                   help='rate at which to play back messages (> 0; default 1.0)')
+    p.add_argument('-r', '--rate', type=REPLAY_RATE, default=1.0,
+                   help='rate at which to play back messages (0.001 to 1000; default 1.0)')
     p.add_argument('-l', '--loop', action='store_true',
                    help='start over at the end of the bag and play forever')
     p.add_argument('--topics', nargs='+', default=[], metavar='T',
@@ -93,14 +99,14 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
                    help='topics not to replay')
     p.add_argument('-m', '--remap', nargs='+', default=[], metavar='OLD:=NEW',
                    help='topic remapping rules')
-    p.add_argument('--clock', type=float, nargs='?', const=DEFAULT_CLOCK_HZ, default=0.0,
+    p.add_argument('--clock', type=CLOCK_HZ, nargs='?', const=DEFAULT_CLOCK_HZ, default=0.0,
                    metavar='HZ', help='publish /clock at HZ from the bag time '
                    f'({DEFAULT_CLOCK_HZ:g} Hz when given without a value; off by default)')
-    p.add_argument('--start-offset', type=float, default=0.0, metavar='S',
+    p.add_argument('--start-offset', type=at.bag_time_s, default=0.0, metavar='S',
                    help='start the playback this many seconds into the bag')
     p.add_argument('-p', '--start-paused', action='store_true',
                    help='start paused; resume with Enter on stdin or SIGUSR1')
-    p.add_argument('--domain-id', type=int, default=None, metavar='N',
+    p.add_argument('--domain-id', type=at.domain_id, default=None, metavar='N',
                    help='ROS domain id (default: ROS_DOMAIN_ID)')
 
 
@@ -118,7 +124,7 @@ def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser])
         "`simulate --json` for the run's recorded parameters.")
     p.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
-    p.add_argument('--t-from', type=float, metavar='S',
+    p.add_argument('--t-from', type=at.bag_time_s, metavar='S',
                    help="skip samples before this scenario time (s; default: the run's)")
     p.add_argument('--allow-incomplete', action='store_true',
                    help='analyse what is readable of a bag whose recorder did not close it')
@@ -134,8 +140,9 @@ def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser])
     p.add_argument('--out', required=True, metavar='DIR', help='output directory')
     p.add_argument('--format', default='png', choices=('png', 'svg', 'pdf'),
                    help='file format (default: png)')
-    p.add_argument('--dpi', type=float, default=100.0, help='raster resolution (default 100)')
-    p.add_argument('--t-from', type=float, metavar='S', default=None,
+    p.add_argument('--dpi', type=PLOT_DPI, default=100.0,
+                   help='raster resolution (10 to 600; default 100)')
+    p.add_argument('--t-from', type=at.bag_time_s, metavar='S', default=None,
                    help='start the time axis here (s; default 0)')
     p.set_defaults(func=_guarded('plot', cmd_plot))
 

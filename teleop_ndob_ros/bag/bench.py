@@ -8,7 +8,6 @@ full raw iteration. Prints figures; it is not a test.
 
 from __future__ import annotations
 
-import argparse
 import struct
 import tempfile
 import time
@@ -83,9 +82,13 @@ def write_bench_bag(path: Path, *, seconds: float, rate_hz: float) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print the figures."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument('--seconds', type=float, default=60.0, help='log time, s')
-    parser.add_argument('--rate', type=float, default=1000.0, help='rate per topic, Hz')
+    from .. import argtypes as at
+
+    parser = at.OneLineParser(description=__doc__)
+    parser.add_argument('--seconds', type=at.finite_float(0.0, 3600.0, lo_open=True, unit='s'),
+                        default=60.0, help='log time, s')
+    parser.add_argument('--rate', type=at.finite_float(1.0, 100_000.0, unit='Hz'),
+                        default=1000.0, help='rate per topic, Hz')
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / 'bench'

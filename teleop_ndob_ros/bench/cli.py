@@ -24,6 +24,10 @@ def _eprint(*args: object) -> None:
     print(*args, file=sys.stderr, flush=True)
 
 
+#: Values of one ``START:STOP:COUNT`` axis.
+MAX_COUNT = 10_000
+
+
 def parse_values(text: str, name: str, *, spacing: str = 'log') -> list[float]:
     """``START:STOP:COUNT`` (``COUNT`` values, log- or linearly spaced, ends included), a
     comma list ``1,2,5`` or one number.
@@ -38,6 +42,8 @@ def parse_values(text: str, name: str, *, spacing: str = 'log') -> list[float]:
             if len(parts) != 3:
                 raise ValueError
             a, b, count = float(parts[0]), float(parts[1]), int(parts[2])
+            if count > MAX_COUNT:
+                raise CliError(f'{name} {text}: COUNT {count}: expected at most {MAX_COUNT}')
             if count < 1 or not (math.isfinite(a) and math.isfinite(b)):
                 raise ValueError
             if spacing == 'log':
@@ -221,6 +227,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``sweep`` and ``bench``."""
+    from .. import argtypes as at
     from ..cli import add_run_options
 
     p = subparsers.add_parser(
@@ -239,7 +246,8 @@ def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser])
     p.add_argument('--out', default='sweep-results', metavar='DIR',
                    help='directory for sweep.csv, sweep.md, sweep_rms.png '
                         '(default ./sweep-results)')
-    p.add_argument('--max-members', type=int, default=100000, metavar='N',
+    p.add_argument('--max-members', type=at.bounded_int(1, 1_000_000), default=100000,
+                   metavar='N',
                    help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_sweep)
 

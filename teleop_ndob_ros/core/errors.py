@@ -21,3 +21,7 @@ class NotHurwitzError(CoreError):
 
 class DivergenceError(CoreError):
     """A simulated state left its configured envelope or went non-finite."""
+
+
+class OutOfRangeError(CoreError):
+    """A scalar setting is outside the range the computation supports."""

@@ -21,13 +21,14 @@ The NDOB always runs; ``use_observer`` says whether the TTC cancels its estimate
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .errors import DivergenceError
+from .errors import DivergenceError, OutOfRangeError
 from .linalg import Vec, clip_c, split
 from .ndob import NonlinearDisturbanceObserver
 from .plant import SimulatedArm, joint_torque_from_tip_force, period_ns_for, sample_time_s
@@ -145,7 +146,13 @@ def run_loop(setup: LoopSetup, master: SimulatedArm, slave: SimulatedArm,
     limit = (None if setup.slave_torque_limit_Nm is None
              else split(np.asarray(setup.slave_torque_limit_Nm, dtype=float)))
     zero: Vec = (0.0,) * n
-    pending = [zero] * setup.delay_steps  # commands in flight, oldest first
+    delay = setup.delay_steps
+    if not 0 <= delay <= N:
+        raise OutOfRangeError(f"delay_steps = {delay}: expected 0 to the run's {N} steps (a "
+                              'longer delay never delivers a command)')
+    # Commands in flight, oldest first: a ring of at most delay + 1 entries (appending and
+    # taking from a deque is O(1); zero is applied until the first command comes out).
+    pending: deque[Vec] = deque()
     tau_applied = zero
     force = human_force(0.0)
     t_prev = 0.0
@@ -167,7 +174,7 @@ def run_loop(setup: LoopSetup, master: SimulatedArm, slave: SimulatedArm,
         if k == N:
             break
         pending.append(tau)
-        tau_applied = pending.pop(0)
+        tau_applied = pending.popleft() if len(pending) > delay else zero
         if limit is not None:
             tau_applied = clip_c(tau_applied, limit)
         sink.applied(k, tau_applied)

@@ -10,6 +10,7 @@ import argparse
 import sys
 from typing import Any
 
+from .. import argtypes as at
 from ..params import TIMING_MODES
 from .runner import EXECUTORS, GRAPH_TIMEOUT_S, SLAVES, STEP_TIMEOUT_S
 
@@ -31,14 +32,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='all nodes in one executor in this process')
     p.add_argument('--executor', choices=EXECUTORS, default='events',
                    help="the runner's executor (EventsExecutor or SingleThreadedExecutor)")
-    p.add_argument('--domain-id', type=int, metavar='N',
+    p.add_argument('--domain-id', type=at.domain_id, metavar='N',
                    help='ROS domain id (default: lease a free private one)')
     p.add_argument('--record', metavar='DIR', help='keep the rosbag2 MCAP bag of the run')
     p.add_argument('--overwrite', action='store_true', help='replace an existing --record DIR')
-    p.add_argument('--step-timeout', type=float, default=STEP_TIMEOUT_S, metavar='S',
+    p.add_argument('--step-timeout', type=at.timeout_s, default=STEP_TIMEOUT_S, metavar='S',
                    help=f'lockstep: a step waiting longer is an error naming the node '
                    f'(default {STEP_TIMEOUT_S:g} s)')
-    p.add_argument('--graph-timeout', type=float, default=GRAPH_TIMEOUT_S, metavar='S',
+    p.add_argument('--graph-timeout', type=at.timeout_s, default=GRAPH_TIMEOUT_S, metavar='S',
                    help=f'wait this long for every node to be up and matched '
                    f'(default {GRAPH_TIMEOUT_S:g} s)')
     p.add_argument('--allow-restart', action='store_true',

@@ -1,0 +1,117 @@
+"""argparse types for every numeric option of the CLI, and a parser whose errors are one line.
+
+Every numeric flag of every subcommand is declared with :func:`finite_float` or
+:func:`bounded_int`, so NaN, infinities, negative and huge values are refused by argparse
+itself, before anything runs, with exit status 2 and one line naming the option, the value
+and the accepted range::
+
+    teleop-ndob replay: error: argument -r/--rate: inf: expected a finite number from
+    0.001 to 1000 (x real time)
+
+(on one line). :class:`OneLineParser` is the parser class of the whole CLI: argparse prints
+the usage block before its error by default; we print the error alone (``--help`` has the
+usage), so that every refusal is one line.
+
+This module imports nothing of the package, so every layer's CLI code can use it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+from typing import NoReturn
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An :class:`argparse.ArgumentParser` that reports a usage error in one line, status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        text = ' '.join(message.split())  # argparse's messages may wrap
+        self.exit(2, f'{self.prog}: error: {text} (see {self.prog} --help)\n')
+
+
+def _fmt(v: float) -> str:
+    if float(v).is_integer() and abs(v) < 1e16:
+        return str(int(v))
+    return f'{v:g}'
+
+
+def _range_text(lo: float | None, hi: float | None, *, lo_open: bool, unit: str,
+                kind: str) -> str:
+    u = f' ({unit})' if unit else ''
+    if lo is not None and hi is not None:
+        if lo_open:
+            return f'{kind} greater than {_fmt(lo)} and at most {_fmt(hi)}{u}'
+        return f'{kind} from {_fmt(lo)} to {_fmt(hi)}{u}'
+    if lo is not None:
+        return f'{kind} {"greater than" if lo_open else "at least"} {_fmt(lo)}{u}'
+    if hi is not None:
+        return f'{kind} at most {_fmt(hi)}{u}'
+    return f'{kind}{u}'
+
+
+def finite_float(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False,
+                 unit: str = '') -> Callable[[str], float]:
+    """An argparse ``type``: a finite float in ``[lo, hi]`` (``(lo, hi]`` with ``lo_open``).
+
+    :param unit: printed after the range in the error (``'s'``, ``'Hz'``).
+    """
+    expected = _range_text(lo, hi, lo_open=lo_open, unit=unit, kind='a finite number')
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{text!r}: expected {expected}') from None
+        ok = math.isfinite(v) and (lo is None or (v > lo if lo_open else v >= lo)) and (
+            hi is None or v <= hi)
+        if not ok:
+            raise argparse.ArgumentTypeError(f'{text}: expected {expected}')
+        return v
+
+    parse.__name__ = 'number'  # argparse names the type in some messages
+    parse.lo, parse.hi, parse.lo_open = lo, hi, lo_open  # type: ignore[attr-defined]
+    return parse
+
+
+def bounded_int(lo: int, hi: int, *, unit: str = '') -> Callable[[str], int]:
+    """An argparse ``type``: a whole number in ``[lo, hi]`` (``1e3`` is read as 1000, ``2.5``
+    is refused)."""
+    expected = _range_text(lo, hi, lo_open=False, unit=unit, kind='a whole number')
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text, 10)
+        except ValueError:
+            try:
+                f = float(text)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f'{text!r}: expected {expected}') from None
+            if not (math.isfinite(f) and f.is_integer()):
+                raise argparse.ArgumentTypeError(f'{text}: expected {expected}') from None
+            v = int(f)
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f'{text}: expected {expected}')
+        return v
+
+    parse.__name__ = 'integer'
+    parse.lo, parse.hi, parse.lo_open = lo, hi, False  # type: ignore[attr-defined]
+    return parse
+
+
+# -- the ranges of the options that several subcommands share -------------------------------
+#: One day: the longest run or time offset a flag accepts, s.
+MAX_DURATION_S = 86_400.0
+#: The longest run in samples (``--duration`` x ``--rate``): 10^7 is 2.8 h at 1 kHz. The
+#: offline loop keeps every sample in memory (about 1 kB each).
+MAX_STEPS = 10_000_000
+#: Time offsets into a bag, s: int64 nanoseconds hold 292 years, so 10^9 s is safe.
+MAX_BAG_TIME_S = 1e9
+
+duration_s = finite_float(0.0, MAX_DURATION_S, lo_open=True, unit='s')
+rate_hz = finite_float(1.0, 100_000.0, unit='Hz')
+t_from_s = finite_float(0.0, MAX_DURATION_S, unit='s')
+bag_time_s = finite_float(0.0, MAX_BAG_TIME_S, unit='s')
+timeout_s = finite_float(0.0, 3600.0, lo_open=True, unit='s')
+domain_id = bounded_int(0, 232)

@@ -19,7 +19,9 @@ key, the value and what was expected, before any node starts.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,7 @@ from .params import (
     from_flat,
     to_flat,
 )
+from .userfiles import MAX_PARAMS_BYTES, read_user_text
 
 SCENARIO_PREFIX = '/scenario/'
 SHARED_KEYS = ('/**', '**')
@@ -65,19 +68,38 @@ def default_config_path() -> Path:
                       + ', '.join(str(c) for c in candidates) + ' (pass --config FILE)')
 
 
+# ROS 2 reads a params file with rcl_yaml_param_parser: an unquoted scalar that C's strtod
+# reads whole is a double. PyYAML's YAML 1.1 float needs a '.' and a signed exponent, so
+# `1e300`, `1E5` and `1.0e300` would be strings to it (only `1.0e+300` a float). This loader
+# adds the exponent forms strtod reads; a value strtod overflows (1e400) stays a string, as
+# in ROS, and is refused as "expected a number".
+_ROS_EXP_FLOAT = re.compile(r'^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$')
+_ROS_FLOAT_TAG = 'tag:teleop-ndob,2026:ros-double'
+
+
+class RosParamsLoader(yaml.SafeLoader):
+    """PyYAML's safe loader with the number syntax of ROS 2's params files."""
+
+
+def _construct_ros_double(loader: yaml.SafeLoader, node: yaml.Node) -> float | str:
+    text = str(loader.construct_scalar(node))  # type: ignore[arg-type]
+    value = float(text)
+    return value if math.isfinite(value) else text
+
+
+RosParamsLoader.add_implicit_resolver(_ROS_FLOAT_TAG, _ROS_EXP_FLOAT, list('-+0123456789.'))
+RosParamsLoader.add_constructor(_ROS_FLOAT_TAG, _construct_ros_double)
+
+
 def _load_yaml(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f'{path}: no such file') from None
-    except OSError as exc:
-        raise ConfigError(f'{path}: cannot read it ({exc.strerror})') from None
+    text = read_user_text(path, max_bytes=MAX_PARAMS_BYTES, error=ConfigError,
+                          what='a ROS 2 params YAML file')
     return _parse_yaml(text, path)
 
 
 def _parse_yaml(text: str, path: Path) -> dict[str, Any]:
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=RosParamsLoader)  # a SafeLoader: no python tags
     except yaml.YAMLError as exc:
         raise ConfigError(f'{path}: not valid YAML: {exc}') from None
     if not isinstance(data, dict):

@@ -10,6 +10,7 @@ complete chunk, with the reason it stopped kept in :attr:`McapIndex.problem`).
 from __future__ import annotations
 
 import mmap
+import os
 import struct
 import zlib
 from collections import OrderedDict
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..userfiles import open_regular
 from .errors import BagReadError
 
 MAGIC = b'\x89MCAP0\r\n'
@@ -214,16 +216,18 @@ class McapFile:
         self.path = path
         self._cache: OrderedDict[int, bytes] = OrderedDict()
         self._cache_bytes = 0
+        # A FIFO or a device named *.mcap would block or never end: regular files only.
+        fd, size = open_regular(path, error=BagReadError, what='an MCAP file')
         try:
-            with path.open('rb') as f:
-                size = path.stat().st_size
-                if size == 0:
-                    msg = f'{path}: empty file, not an MCAP file'
-                    raise BagReadError(msg)
-                self._mm: Any = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+            if size == 0:
+                msg = f'{path}: empty file, not an MCAP file'
+                raise BagReadError(msg)
+            self._mm: Any = mmap.mmap(fd, 0, access=mmap.ACCESS_READ)
         except OSError as exc:
             msg = f'{path}: cannot open ({exc.strerror or exc})'
             raise BagReadError(msg) from None
+        finally:
+            os.close(fd)
         try:
             self.index = _build_index(path, self._mm, size)
         except BagReadError:

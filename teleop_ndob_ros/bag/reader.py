@@ -25,6 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from ..userfiles import MAX_METADATA_BYTES, read_user_text
 from ._cdr import Columns, decode_columns
 from ._mcap import (
     AttachmentRecord,
@@ -161,6 +162,9 @@ def _find_files(path: Path) -> tuple[Path, list[Path], BagMetadata | None, list[
         raise BagReadError(msg)
     if path.is_file() and path.name == 'metadata.yaml':
         path = path.parent
+    if not path.is_file() and not path.is_dir():
+        msg = f'{path}: neither a bag directory nor a regular file (a FIFO or a device?)'
+        raise BagReadError(msg)
     if path.is_file():
         if path.suffix == '.db3':
             msg = (f'{path}: rosbag2 sqlite3 storage is not supported; record with MCAP '
@@ -168,12 +172,9 @@ def _find_files(path: Path) -> tuple[Path, list[Path], BagMetadata | None, list[
             raise BagReadError(msg)
         return path, [path], None, problems
     meta_path = path / 'metadata.yaml'
-    if meta_path.is_file():
-        try:
-            text = meta_path.read_text(encoding='utf-8')
-        except (OSError, UnicodeDecodeError) as exc:
-            msg = f'{meta_path}: cannot read ({exc})'
-            raise BagReadError(msg) from None
+    if meta_path.exists():
+        text = read_user_text(meta_path, max_bytes=MAX_METADATA_BYTES, error=BagReadError,
+                              what="a rosbag2 bag's metadata.yaml")
         meta = parse_metadata(text, source=str(meta_path))
         if meta.storage_identifier != 'mcap':
             msg = (f'{path}: storage {meta.storage_identifier!r} is not supported (only mcap); '

@@ -19,12 +19,24 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 from collections.abc import Callable
-from typing import NoReturn
+from typing import Any, NoReturn
+
+_NEGATIVE_NUMBER = re.compile(r'^-(?:(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf|infinity|nan)$',
+                              re.IGNORECASE)
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """An :class:`argparse.ArgumentParser` that reports a usage error in one line, status 2."""
+    """An :class:`argparse.ArgumentParser` that reports a usage error in one line, status 2.
+
+    It also reads ``-1e5``, ``-inf`` and ``-nan`` as values, not as unknown options (argparse
+    only knows ``-1`` and ``-1.5``), so that ``--rate -inf`` is refused for its value.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str) -> NoReturn:
         text = ' '.join(message.split())  # argparse's messages may wrap
@@ -101,17 +113,13 @@ def bounded_int(lo: int, hi: int, *, unit: str = '') -> Callable[[str], int]:
 
 
 # -- the ranges of the options that several subcommands share -------------------------------
-#: One day: the longest run or time offset a flag accepts, s.
-MAX_DURATION_S = 86_400.0
+# (--duration, --rate and --t-from take their ranges from the parameters they set, in cli.py.)
 #: The longest run in samples (``--duration`` x ``--rate``): 10^7 is 2.8 h at 1 kHz. The
 #: offline loop keeps every sample in memory (about 1 kB each).
 MAX_STEPS = 10_000_000
 #: Time offsets into a bag, s: int64 nanoseconds hold 292 years, so 10^9 s is safe.
 MAX_BAG_TIME_S = 1e9
 
-duration_s = finite_float(0.0, MAX_DURATION_S, lo_open=True, unit='s')
-rate_hz = finite_float(1.0, 100_000.0, unit='Hz')
-t_from_s = finite_float(0.0, MAX_DURATION_S, unit='s')
 bag_time_s = finite_float(0.0, MAX_BAG_TIME_S, unit='s')
 timeout_s = finite_float(0.0, 3600.0, lo_open=True, unit='s')
 domain_id = bounded_int(0, 232)

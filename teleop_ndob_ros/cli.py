@@ -11,13 +11,14 @@ import importlib
 import json
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
 from . import __version__
 from . import argtypes as at
 from .config import ConfigError, load_config, resolve
-from .params import RigParams
+from .params import CommonParams, RigParams, flat_fields
 
 # Subcommands that live beside the code they drive: (module, function adding the parser).
 # Each module's adder registers a parser whose `func` is called with the parsed arguments.
@@ -38,6 +39,13 @@ def eprint(*args: object) -> None:
 
 
 # -- shared options ---------------------------------------------------------------------------
+def _common_param_type(name: str, unit: str) -> Callable[[str], float]:
+    # A flag that sets a /** parameter accepts exactly that parameter's range.
+    spec = {s.name: s for s in flat_fields(CommonParams)}[name]
+    lo, hi = spec.range if spec.range is not None else (None, None)
+    return at.finite_float(lo, hi, unit=unit)
+
+
 def add_run_options(p: argparse.ArgumentParser, *, rate: bool = True) -> None:
     """``--config --scenario --no-ndob --duration --rate --t-from --json``."""
     p.add_argument('--config', metavar='FILE', help='ROS 2 params YAML (default: the '
@@ -46,10 +54,12 @@ def add_run_options(p: argparse.ArgumentParser, *, rate: bool = True) -> None:
                    help='named scenario of the config file (default: paper)')
     p.add_argument('--no-ndob', action='store_true',
                    help='the TTC does not cancel the estimate (the paper "without observer")')
-    p.add_argument('--duration', type=at.duration_s, metavar='S', help='run length (s)')
+    p.add_argument('--duration', type=_common_param_type('duration_s', 's'), metavar='S',
+                   help='run length (s)')
     if rate:
-        p.add_argument('--rate', type=at.rate_hz, metavar='HZ', help='control rate (Hz)')
-    p.add_argument('--t-from', type=at.t_from_s, metavar='S',
+        p.add_argument('--rate', type=_common_param_type('rate_hz', 'Hz'), metavar='HZ',
+                       help='control rate (Hz)')
+    p.add_argument('--t-from', type=_common_param_type('t_from_s', 's'), metavar='S',
                    help='metrics skip the transient before this time (s)')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
 
@@ -81,6 +91,9 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
     rig = resolve(cfg, args.scenario, overrides)
     c = rig.common
     steps = round(c.duration_s * c.rate_hz)
+    if steps < 1:
+        raise CliError(f'duration {c.duration_s:g} s at {c.rate_hz:g} Hz: shorter than one '
+                       f'period ({1 / c.rate_hz:g} s); expected at least one step')
     if steps > at.MAX_STEPS:
         raise CliError(f'duration {c.duration_s:g} s at {c.rate_hz:g} Hz = {steps:,} steps: '
                        f'expected at most {at.MAX_STEPS:,} (shorten --duration or lower --rate)')
@@ -221,11 +234,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warnings(command: str) -> Any:
+    """A ``warnings.showwarning`` that prints our warnings (a bag read without its damaged
+    chunks, ...) as one ``teleop-ndob CMD: warning: ...`` line, each text once."""
+    shown: set[str] = set()
+    default = warnings.showwarning
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+             file: Any = None, line: str | None = None) -> None:
+        if not category.__module__.startswith('teleop_ndob_ros'):
+            default(message, category, filename, lineno, file, line)
+            return
+        text = ' '.join(str(message).split())
+        if text not in shown:
+            shown.add(text)
+            eprint(f'teleop-ndob {command}: warning: {text}')
+    return show
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        rc: int = args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warnings(args.command)
+            rc: int = args.func(args)
         return rc
     except (CliError, ConfigError) as exc:
         eprint(f'teleop-ndob {args.command}: error: {exc}')

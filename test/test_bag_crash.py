@@ -6,6 +6,7 @@ import argparse
 import errno
 import os
 import random
+import re
 import shutil
 import signal
 import struct
@@ -20,6 +21,7 @@ from rosbags.typesys import Stores, get_typestore
 
 import teleop_ndob_ros.bag.writer as writer_module
 from teleop_ndob_ros.bag import BagReader, BagReadError, BagWriteError, BagWriter, reindex
+from teleop_ndob_ros.bag.errors import BagDamageWarning
 from teleop_ndob_ros.bag.info import cmd_info, cmd_reindex, format_info
 
 CLOCK = 'rosgraph_msgs/msg/Clock'
@@ -82,6 +84,7 @@ def test_truncated_file_is_error_or_readable_prefix(tmp_path: Path,
     assert outcomes == {'prefix', 'error'}
 
 
+@pytest.mark.filterwarnings('ignore::teleop_ndob_ros.bag.errors.BagDamageWarning')
 def test_corrupt_bytes_raise_bag_read_error_only(tmp_path: Path) -> None:
     full = tmp_path / 'full'
     write_clock_bag(full, 300)
@@ -115,9 +118,13 @@ def test_corrupt_chunk_names_its_offset(tmp_path: Path) -> None:
     data = bytearray(path.read_bytes())
     data[chunk.data_offset + chunk.compressed_size // 2] ^= 0xFF  # the summary stays valid
     path.write_bytes(data)
-    with BagReader(bag) as r, pytest.raises(BagReadError, match=r'chunk at offset \d+'):
-        for _m in r.messages():
-            pass
+    # The damaged chunk alone is lost (issue 16.17): it is named, the rest is read.
+    with pytest.warns(BagDamageWarning), BagReader(bag) as r:
+        assert [lost.offset for lost in r.lost] == [chunk.offset]
+        assert re.search(rf'chunk at offset {chunk.offset}', r.lost_lines()[0])
+        times = [m.log_time_ns for m in r.messages()]
+    assert times == [k * 1_000_000 for k in range(300)
+                     if not chunk.start_ns <= k * 1_000_000 <= chunk.end_ns]
 
 
 # --- a writer killed with SIGKILL ------------------------------------------------------------

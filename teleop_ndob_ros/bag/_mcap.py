@@ -182,6 +182,26 @@ class ChunkRef:
     loose: bool = False
 
 
+@dataclass(frozen=True)
+class LostChunk:
+    """A chunk whose messages cannot be read (it fails its CRC, does not decompress, or its
+    records are corrupt); the chunks around it are read as usual.
+
+    :param offset: file offset of the Chunk record.
+    :param start_ns: first log time the chunk (or its index) claims, ns.
+    :param end_ns: last log time it claims, ns.
+    :param reason: why it is lost.
+    :param channel_counts: channel id -> messages lost, from the Message Index records
+        (outside the chunk); ``None`` if those are unknown too.
+    """
+
+    offset: int
+    start_ns: int
+    end_ns: int
+    reason: str
+    channel_counts: dict[int, int] | None = None
+
+
 @dataclass
 class McapIndex:
     """Everything the reader needs to know about one MCAP file.
@@ -204,6 +224,7 @@ class McapIndex:
     complete: bool = False
     problem: str | None = None
     readable_end: int = 0
+    lost: list[LostChunk] = field(default_factory=list)
 
 
 class McapFile:
@@ -278,21 +299,56 @@ class McapFile:
             index = chunk.index
         return buf, index
 
+    def verify_chunks(self) -> list[LostChunk]:
+        """Decompress and check every chunk once; move each one that fails to
+        :attr:`McapIndex.lost` (with the reason and, from its Message Index records, the
+        messages lost per channel), so that readers see only intact chunks.
+
+        A summary can be valid while a chunk it indexes is corrupt: without this, the bag
+        looks healthy until a reader reaches that chunk, and then the whole read fails.
+        """
+        kept: list[ChunkRef] = []
+        for chunk in self.index.chunks:
+            if chunk.loose:
+                kept.append(chunk)
+                continue
+            try:
+                self.checked_chunk(chunk)
+            except BagReadError as exc:
+                counts = None
+                if chunk.index_offsets:
+                    try:
+                        counts = {cid: len(rows) for cid, rows in
+                                  self._index_records(chunk).items()}
+                    except (_TruncatedError, ValueError):
+                        counts = None
+                self.index.lost.append(LostChunk(
+                    offset=chunk.offset, start_ns=chunk.start_ns, end_ns=chunk.end_ns,
+                    reason=str(exc).removeprefix(f'{self.path}: '), channel_counts=counts))
+                self._cache.pop(chunk.offset, None)
+                continue
+            kept.append(chunk)
+        self.index.chunks = kept
+        return self.index.lost
+
+    def _index_records(self, chunk: ChunkRef) -> dict[int, I64Array]:
+        out: dict[int, I64Array] = {}
+        for cid, off in chunk.index_offsets.items():
+            cur = _Cursor(self._mm, off, self.index.size)
+            op = cur.u8()
+            cur.u64()
+            if op != OP_MESSAGE_INDEX or cur.u16() != cid:
+                raise _TruncatedError
+            n = cur.u32()
+            start = cur._take(n)
+            rows = np.frombuffer(self._mm, dtype='<u8', count=n // 8, offset=start)
+            out[cid] = rows.astype(np.int64).reshape(-1, 2)
+        return out
+
     def _read_message_indexes(self, chunk: ChunkRef) -> dict[int, I64Array]:
         if chunk.index_offsets:
-            out: dict[int, I64Array] = {}
             try:
-                for cid, off in chunk.index_offsets.items():
-                    cur = _Cursor(self._mm, off, self.index.size)
-                    op = cur.u8()
-                    cur.u64()
-                    if op != OP_MESSAGE_INDEX or cur.u16() != cid:
-                        raise _TruncatedError
-                    n = cur.u32()
-                    start = cur._take(n)
-                    rows = np.frombuffer(self._mm, dtype='<u8', count=n // 8, offset=start)
-                    out[cid] = rows.astype(np.int64).reshape(-1, 2)
-                return out
+                return self._index_records(chunk)
             except (_TruncatedError, ValueError):
                 pass  # fall back to scanning the chunk itself
         return _scan_chunk_messages(self.chunk_bytes(chunk), self.path, chunk)[0]
@@ -478,6 +534,7 @@ def _build_index(path: Path, mm: Any, size: int) -> McapIndex:
         idx.schemas.clear()
         idx.channels.clear()
         idx.chunks.clear()
+        idx.lost.clear()
         idx.metadata_offsets.clear()
         idx.attachment_offsets.clear()
         idx.channel_counts = None
@@ -541,9 +598,17 @@ def _read_summary(idx: McapIndex, mm: Any, size: int) -> str | None:
                 _index_len = rec.u64()
                 compression = rec.string()
                 csize, usize = rec.u64(), rec.u64()
-                idx.chunks.append(_chunk_from_index(
-                    mm, size, chunk_off, start, end_t, compression, csize, usize,
-                    index_offsets))
+                try:
+                    idx.chunks.append(_chunk_from_index(
+                        mm, size, chunk_off, start, end_t, compression, csize, usize,
+                        index_offsets))
+                except (_TruncatedError, struct.error):
+                    # The summary is CRC-checked; the chunk's own header is damaged.
+                    idx.lost.append(LostChunk(
+                        offset=chunk_off, start_ns=start, end_ns=end_t,
+                        reason=f'chunk at offset {chunk_off}: its header is corrupt (it does '
+                        'not match its Chunk Index)', channel_counts=_index_counts(
+                            mm, size, index_offsets)))
             elif op == OP_STATISTICS:
                 message_count = rec.u64()
                 rec.u16()
@@ -563,7 +628,7 @@ def _read_summary(idx: McapIndex, mm: Any, size: int) -> str | None:
             pos = body + length
     except (_TruncatedError, struct.error, BagReadError):
         return 'summary section is corrupt'
-    if (has_messages and not idx.chunks) or (idx.chunks and not idx.channels):
+    if (has_messages and not idx.chunks and not idx.lost) or (idx.chunks and not idx.channels):
         # Unchunked messages, or channels not repeated in the summary: scan for them.
         return ''
     idx.chunks.sort(key=lambda c: (c.start_ns, c.offset))
@@ -571,6 +636,23 @@ def _read_summary(idx: McapIndex, mm: Any, size: int) -> str | None:
     idx.problem = None
     idx.readable_end = size
     return None
+
+
+def _index_counts(mm: Any, size: int, index_offsets: dict[int, int]) -> dict[int, int] | None:
+    """Messages per channel from a chunk's Message Index records; ``None`` if unreadable."""
+    out: dict[int, int] = {}
+    try:
+        for cid, off in index_offsets.items():
+            cur = _Cursor(mm, off, size)
+            if cur.u8() != OP_MESSAGE_INDEX:
+                return None
+            cur.u64()
+            if cur.u16() != cid:
+                return None
+            out[cid] = cur.u32() // 16
+    except _TruncatedError:
+        return None
+    return out
 
 
 def _chunk_from_index(mm: Any, size: int, chunk_off: int, start: int, end_t: int,
@@ -588,12 +670,31 @@ def _chunk_from_index(mm: Any, size: int, chunk_off: int, start: int, end_t: int
     return ref
 
 
+def _lost_in_scan(path: Path, mm: Any, pos: int, body: int, length: int, exc: Exception,
+                  counts: dict[int, int]) -> LostChunk:
+    start = end = 0
+    if length >= 16:
+        start, end = _U64.unpack_from(mm, body)[0], _U64.unpack_from(mm, body + 8)[0]
+    if isinstance(exc, BagReadError):
+        reason = str(exc).removeprefix(f'{path}: ')
+    else:
+        reason = f'chunk at offset {pos}: its header is corrupt'
+    return LostChunk(offset=pos, start_ns=start, end_ns=end, reason=reason,
+                     channel_counts=counts)
+
+
 def _linear_scan(idx: McapIndex, mm: Any, pos: int, size: int, *, summary_problem: str) -> None:
-    """Walk the data section; stop at the first truncated or corrupt record."""
+    """Walk the data section; stop at the first truncated record or broken record frame.
+
+    A chunk whose frame is intact but whose content is not (CRC, compression, inner records)
+    is lost alone (:attr:`McapIndex.lost`) and the scan goes on after it.
+    """
     path = idx.path
     loose: list[tuple[int, int, int]] = []  # (channel, log_time, file offset)
     counts: dict[int, int] = {}
     saw_data_end = False
+    after_lost = False
+    lost_counts: dict[int, int] | None = None  # the Message Indexes of the last lost chunk
     while pos < size:
         if pos + 9 > size:
             idx.problem = f'file ends inside a record header at offset {pos} ({size} bytes)'
@@ -604,8 +705,21 @@ def _linear_scan(idx: McapIndex, mm: Any, pos: int, size: int, *, summary_proble
             idx.problem = (f'record (opcode 0x{op:02x}) at offset {pos} is cut off: '
                            f'{body + length - size} of its {length} bytes are missing')
             break
+        if after_lost and not OP_HEADER <= op <= OP_DATA_END:
+            # A damaged chunk's length may be wrong too: what follows it is not a record.
+            idx.problem = (f'no MCAP record after the lost chunk at offset {idx.lost[-1].offset}'
+                           f' (opcode 0x{op:02x} at offset {pos}): the rest of the file is '
+                           'unreadable')
+            break
+        after_lost = False
         rec = _Cursor(mm, body, body + length)
         try:
+            if op == OP_MESSAGE_INDEX:
+                if lost_counts is not None and length >= 6:
+                    cid, n = _U16.unpack_from(mm, body)[0], _U32.unpack_from(mm, body + 2)[0]
+                    lost_counts[cid] = n // 16
+            else:
+                lost_counts = None
             if _add_definition(op, rec, idx):
                 pass
             elif op == OP_MESSAGE:
@@ -613,9 +727,18 @@ def _linear_scan(idx: McapIndex, mm: Any, pos: int, size: int, *, summary_proble
                 loose.append((cid, log_time, pos))
                 counts[cid] = counts.get(cid, 0) + 1
             elif op == OP_CHUNK:
-                ref = _parse_chunk_header(rec, pos)
-                data = _decompress(path, mm, ref)
-                ref.index, schemas, channels = _scan_chunk_messages(data, path, ref)
+                try:
+                    ref = _parse_chunk_header(rec, pos)
+                    data = _decompress(path, mm, ref)
+                    ref.index, schemas, channels = _scan_chunk_messages(data, path, ref)
+                except (_TruncatedError, struct.error, BagReadError) as exc:
+                    # The record's frame fits the file: lose this chunk, read on after it.
+                    lost_counts = {}
+                    idx.lost.append(_lost_in_scan(path, mm, pos, body, length, exc,
+                                                  lost_counts))
+                    pos = body + length
+                    after_lost = True
+                    continue
                 for s in schemas:
                     idx.schemas.setdefault(s.id, s)
                 for c in channels:

@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = at.OneLineParser(description=__doc__)
     parser.add_argument('--seconds', type=at.finite_float(0.0, 3600.0, lo_open=True, unit='s'),
                         default=60.0, help='log time, s')
-    parser.add_argument('--rate', type=at.finite_float(1.0, 100_000.0, unit='Hz'),
+    parser.add_argument('--rate', type=at.finite_float(1.0, 20_000.0, unit='Hz'),
                         default=1000.0, help='rate per topic, Hz')
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:

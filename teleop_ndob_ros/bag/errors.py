@@ -29,3 +29,8 @@ class MessageDefinitionError(BagError):
 
 class ColumnarLayoutError(BagReadError):
     """A topic cannot be read as columns (wrong type, or names/sizes change mid-topic)."""
+
+
+class BagDamageWarning(UserWarning):
+    """A bag was read without some of its chunks (corrupt ones are skipped); the message
+    names the bag and the time ranges lost. The CLI prints it as one ``warning:`` line."""

@@ -32,6 +32,9 @@ from .qos import parse_qos_profiles
 from .reader import BagReader
 from .writer import CLOCK_KEY, RECORDER_RECORD_NAME, ROSBAG2_RECORD_NAME, BagWriter
 
+#: metadata.yaml ``custom_data`` key of a reindexed bag: the chunks the rebuild left out.
+LOST_KEY = 'teleop_ndob_ros.lost_on_reindex'
+
 _LABEL = 19  # rosbag2: "the longest info field (Topics with Type:) plus one space"
 
 
@@ -114,6 +117,16 @@ def format_info(reader: BagReader) -> str:
         lines.append('WARNING:           incomplete bag: ' + reader.problems[0])
         lines.extend(pad + p for p in reader.problems[1:])
         lines.append(pad + f'repair with: teleop-ndob reindex {base}')
+    if reader.lost:
+        lost = reader.lost_lines()
+        lines.append(f'WARNING:           damaged bag, {len(lost)} chunk(s) unreadable: '
+                     + lost[0])
+        lines.extend(pad + p for p in lost[1:])
+        lines.append(pad + 'every other chunk is read; `teleop-ndob reindex` keeps only '
+                     'what is intact')
+    if reader.metadata is not None and LOST_KEY in reader.metadata.custom_data:
+        lines.append('NOTE:              rebuilt by reindex without damaged chunks: '
+                     + reader.metadata.custom_data[LOST_KEY])
     run = reader.run_record()
     if run:
         items = sorted(run.items())
@@ -138,6 +151,10 @@ def info_dict(reader: BagReader) -> dict[str, Any]:
         'clock': bag_clock(reader),
         'incomplete': reader.incomplete,
         'problems': list(reader.problems),
+        'healthy': reader.healthy,
+        'lost': [{'file': str(r.file), 'offset': r.offset, 'start_ns': r.start_ns,
+                  'end_ns': r.end_ns, 'reason': r.reason, 'topic_counts': r.topic_counts}
+                 for r in reader.lost],
         'topics': [
             {'name': t.name, 'type': t.type_name, 'count': t.message_count,
              'serialization_format': t.serialization_format, 'start_ns': t.start_ns,
@@ -157,6 +174,8 @@ class ReindexResult:
     :param topic_counts: messages per topic.
     :param was_incomplete: the bag needed repair (vs. a rewrite of a sound bag).
     :param problems: what was wrong before.
+    :param lost: the damaged chunks left out (:meth:`BagReader.lost_lines`), also kept in
+        the rebuilt bag's metadata.yaml ``custom_data`` under :data:`LOST_KEY`.
     """
 
     path: Path
@@ -164,6 +183,7 @@ class ReindexResult:
     topic_counts: dict[str, int]
     was_incomplete: bool
     problems: tuple[str, ...]
+    lost: tuple[str, ...] = ()
 
 
 def _old_custom_data(reader: BagReader) -> dict[str, str]:
@@ -182,18 +202,25 @@ def _old_custom_data(reader: BagReader) -> dict[str, str]:
 def reindex(path: str | os.PathLike[str]) -> ReindexResult:
     """Rebuild the MCAP summary/index and metadata.yaml of a bag directory.
 
-    :param path: the bag directory (or its .mcap file).
+    :param path: the bag directory (or its .mcap file or metadata.yaml; any other file is
+        refused).
     :raises BagReadError: if the bag cannot be read at all.
     :raises BagWriteError: if the rebuilt bag cannot be written (the original is kept).
     """
     bag = Path(path)
     if bag.is_file():
+        # Only a bag's own files name their bag: a stray notes.txt beside a cut a.mcap must
+        # not make us rewrite that a.mcap.
+        if bag.suffix != '.mcap' and bag.name != 'metadata.yaml':
+            msg = (f'{bag}: not a bag: reindex takes a bag directory, its metadata.yaml or '
+                   'an .mcap file')
+            raise BagReadError(msg)
         bag = bag.parent
     if not bag.is_dir():
         msg = f'{bag}: not a bag directory'
         raise BagReadError(msg)
     tmp = bag.parent / f'.{bag.name}.reindex-tmp'
-    with BagReader(bag) as reader:
+    with BagReader(bag, warn=False) as reader:
         if len(reader.files) != 1:
             msg = f'{bag}: reindex handles one storage file, this bag has {len(reader.files)}'
             raise BagWriteError(msg)
@@ -202,9 +229,12 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
             msg = f'{bag}: storage file {src} is outside the bag directory'
             raise BagWriteError(msg)
         problems = reader.problems
+        lost = tuple(reader.lost_lines())
+        custom = _old_custom_data(reader)
+        if lost:  # the rebuilt bag is sound; what it lacks stays on record
+            custom[LOST_KEY] = '; '.join(filter(None, [custom.get(LOST_KEY), *lost]))
         try:
-            writer = BagWriter(tmp, overwrite=True, custom_data=_old_custom_data(reader),
-                               _file_name=src.name)
+            writer = BagWriter(tmp, overwrite=True, custom_data=custom, _file_name=src.name)
         except BagWriteError:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
@@ -255,7 +285,7 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return ReindexResult(path=bag, message_count=sum(counts.values()), topic_counts=counts,
-                         was_incomplete=bool(problems), problems=problems)
+                         was_incomplete=bool(problems or lost), problems=problems, lost=lost)
 
 
 # --- CLI ---
@@ -268,7 +298,7 @@ def _fail(command: str, exc: BaseException) -> int:
 def cmd_info(args: argparse.Namespace) -> int:
     """``teleop-ndob info BAG [--json]``; exit 2 with one line on stderr on error."""
     try:
-        with BagReader(args.bag) as reader:
+        with BagReader(args.bag, warn=False) as reader:
             if getattr(args, 'json', False):
                 print(json.dumps(info_dict(reader), sort_keys=True))
             else:
@@ -288,6 +318,11 @@ def cmd_reindex(args: argparse.Namespace) -> int:
     print(f'reindex: {state} {result.path}: {result.message_count} messages')
     for p in result.problems:
         print(f'  was: {p}')
+    for p in result.lost:
+        print(f'  left out: {p}')
+    if result.lost:
+        print(f'teleop-ndob reindex: warning: {result.path}: {len(result.lost)} damaged '
+              'chunk(s) left out (listed above)', file=sys.stderr, flush=True)
     for name, n in result.topic_counts.items():
         print(f'  {name}: {n}')
     return 0

@@ -8,7 +8,11 @@ whole topics as numpy columns without per-message deserialization (see :mod:`._c
 
 A bag whose writer was killed has no summary and maybe no metadata.yaml: it is readable up
 to its last complete chunk and flagged :attr:`BagReader.incomplete`; anything that is not
-a ROS 2 MCAP bag, or is corrupt before that point, raises :class:`BagReadError`.
+a ROS 2 MCAP bag, or is corrupt before that point, raises :class:`BagReadError`. A damaged
+chunk in the middle (bad CRC, bad compression, corrupt records inside a sound frame) is
+checked for when the bag opens and skipped: every intact chunk is read, the lost time
+ranges are in :attr:`BagReader.lost`, :attr:`BagReader.healthy` is false, and opening the
+bag issues one :class:`~.errors.BagDamageWarning` naming them.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import heapq
 import os
 import struct
+import warnings
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,11 +36,12 @@ from ._mcap import (
     AttachmentRecord,
     ChannelRecord,
     ChunkRef,
+    LostChunk,
     McapFile,
     MetadataRecord,
     SchemaRecord,
 )
-from .errors import BagReadError, ColumnarLayoutError
+from .errors import BagDamageWarning, BagReadError, ColumnarLayoutError
 from .metadata import BagMetadata, parse_metadata
 from .writer import ROSBAG2_RECORD_NAME, RUN_RECORD_NAME
 
@@ -83,6 +89,27 @@ class TopicInfo:
     rate_hz: float | None
     offered_qos_profiles: str
     type_hash: str
+
+
+@dataclass(frozen=True)
+class LostRange:
+    """A stretch of a bag that is lost: one damaged chunk, skipped by every read.
+
+    :param file: the MCAP file.
+    :param offset: file offset of the chunk.
+    :param start_ns: first log time the chunk claims, ns.
+    :param end_ns: last log time it claims, ns.
+    :param reason: why it cannot be read (CRC, decompression, corrupt records).
+    :param topic_counts: messages lost per topic, from the chunk's Message Index records;
+        ``None`` if those are unreadable too.
+    """
+
+    file: Path
+    offset: int
+    start_ns: int
+    end_ns: int
+    reason: str
+    topic_counts: dict[str, int] | None
 
 
 @dataclass(frozen=True)
@@ -208,10 +235,11 @@ class BagReader:
     """An open bag. Use as a context manager, or call :meth:`close`.
 
     :param path: bag directory, its metadata.yaml, or one ``.mcap`` file.
+    :param warn: issue a :class:`BagDamageWarning` if chunks are lost (:attr:`lost`).
     :raises BagReadError: if it is missing, foreign (not ROS 2 MCAP) or corrupt at the start.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, warn: bool = True) -> None:
         self.path, file_paths, self.metadata, problems = _find_files(Path(path))
         self._files: list[McapFile] = []
         try:
@@ -226,10 +254,15 @@ class BagReader:
                     problems.append(
                         f'{fp.name}: {f.index.problem}; readable up to byte '
                         f'{f.index.readable_end} of {f.index.size}')
+                f.verify_chunks()
+            self.lost: tuple[LostRange, ...] = tuple(
+                self._lost_range(f, lc) for f in self._files for lc in f.index.lost)
             self._topics = self._collect_topics()
             self._stats = self._collect_stats()
             expected = self.metadata.message_count if self.metadata else None
-            if expected is not None and expected != self.message_count:
+            lost_n = sum(sum(r.topic_counts.values()) for r in self.lost
+                         if r.topic_counts is not None)
+            if expected is not None and expected != self.message_count + lost_n:
                 problems.append(f'metadata.yaml lists {expected} messages, '
                                 f'{self.message_count} are readable')
         except BaseException:
@@ -237,6 +270,49 @@ class BagReader:
             raise
         self.problems: tuple[str, ...] = tuple(problems)
         self._typestore: Any = None
+        if self.lost and warn:
+            warnings.warn(BagDamageWarning(self.lost_summary()), stacklevel=2)
+
+    def _lost_range(self, f: McapFile, lc: LostChunk) -> LostRange:
+        topics: dict[str, int] | None = None
+        if lc.channel_counts is not None:
+            topics = {}
+            for cid, n in sorted(lc.channel_counts.items()):
+                ch = f.index.channels.get(cid)
+                name = ch.topic if ch is not None else f'channel {cid}'
+                topics[name] = topics.get(name, 0) + n
+        return LostRange(file=f.path, offset=lc.offset, start_ns=lc.start_ns,
+                         end_ns=lc.end_ns, reason=lc.reason, topic_counts=topics)
+
+    @property
+    def healthy(self) -> bool:
+        """Closed properly (:attr:`incomplete` is false) and no chunk lost (:attr:`lost`)."""
+        return not self.problems and not self.lost
+
+    def lost_lines(self) -> list[str]:
+        """One line per lost chunk: its time range (s from the bag's first log time, damaged
+        chunks included), file, offset, why, and the messages lost per topic."""
+        t0 = min([self.start_ns, *(r.start_ns for r in self.lost)]) if (
+            self.message_count) else min((r.start_ns for r in self.lost), default=0)
+        out = []
+        for r in self.lost:
+            what = ('messages unknown' if r.topic_counts is None else
+                    f'{sum(r.topic_counts.values())} messages (' + ', '.join(
+                        f'{k} {v}' for k, v in r.topic_counts.items()) + ')')
+            out.append(f'lost t = {(r.start_ns - t0) * 1e-9:.3f} .. {(r.end_ns - t0) * 1e-9:.3f}'
+                       f' s: {what}; {r.file.name} chunk at offset {r.offset}: '
+                       f'{r.reason.removeprefix(f"chunk at offset {r.offset} ")}')
+        return out
+
+    def lost_summary(self) -> str:
+        """One line: the bag, how many chunks were skipped and the time ranges lost."""
+        t0 = min([self.start_ns, *(r.start_ns for r in self.lost)]) if (
+            self.message_count) else min((r.start_ns for r in self.lost), default=0)
+        ranges = ', '.join(f'{(r.start_ns - t0) * 1e-9:.3f}-{(r.end_ns - t0) * 1e-9:.3f} s'
+                           for r in self.lost)
+        n = sum(sum(r.topic_counts.values()) for r in self.lost if r.topic_counts is not None)
+        return (f'{self.path}: {len(self.lost)} damaged chunk(s) skipped, {n} messages lost, '
+                f'at t = {ranges} (from the bag start); the rest is read')
 
     # --- lifecycle ---
 

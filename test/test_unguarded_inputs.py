@@ -40,7 +40,7 @@ sys.exit(cli.main(sys.argv[1:]))
 """
 
 
-def _cli_subprocess(*argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
+def _cli_subprocess(*argv: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
     try:
         return subprocess.run([sys.executable, '-c', _LIMITED, *argv], capture_output=True,
                               text=True, timeout=timeout_s, check=False)
@@ -76,13 +76,12 @@ def test_binary_directory_and_huge_config_are_one_line_errors(
 def test_bag_metadata_and_mcap_that_are_not_regular_files(tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
     bag.mkdir()
-    os.mkfifo(bag / 'bag_0.mcap')
-    with pytest.raises(BagReadError, match='FIFO'):
-        BagReader(bag)
-    (bag / 'bag_0.mcap').unlink()
-    os.mkfifo(bag / 'metadata.yaml')
-    with pytest.raises(BagReadError, match='FIFO'):
-        BagReader(bag)
+    for name in ('bag_0.mcap', 'metadata.yaml'):
+        os.mkfifo(bag / name)
+        proc = _cli_subprocess('info', str(bag))  # in a child: open() of a FIFO blocks
+        assert proc.returncode == 2 and proc.stderr.count('\n') == 1, proc.stderr
+        assert f'{bag / name}: cannot read it: a FIFO' in proc.stderr, proc.stderr
+        (bag / name).unlink()
 
 
 # -- 16.10: YAML numbers as ROS 2 reads them ------------------------------------------------
@@ -153,7 +152,7 @@ def test_delay_longer_than_the_run_is_refused_in_one_line(
     assert '--delay-steps 1000' in err and '100 steps' in err, err
     for value in ('100000000', '1e12'):  # beyond any run: refused by the parser itself
         with pytest.raises(SystemExit) as exc:
-            cli.main(['simulate', '--delay-steps', value])
+            cli.build_parser().parse_args(['simulate', '--delay-steps', value])
         assert exc.value.code == 2
         err = capsys.readouterr().err
         assert err.count('\n') == 1 and f'--delay-steps: {value}' in err, err
@@ -232,9 +231,10 @@ def test_issue_values_are_refused_in_one_line(argv: list[str],
     assert argv[-2].lstrip('-') in err and argv[-1] in err and 'expected' in err, err
 
 
-def test_steps_of_a_run_are_bounded(capsys: pytest.CaptureFixture[str]) -> None:
-    assert cli.main(['simulate', '--duration', '86400', '--rate', '20000']) == 2
-    assert '1,728,000,000 steps' in capsys.readouterr().err
+def test_steps_of_a_run_are_bounded() -> None:
+    args = cli.build_parser().parse_args(['simulate', '--duration', '86400', '--rate', '20000'])
+    with pytest.raises(cli.CliError, match='1,728,000,000 steps: expected at most'):
+        cli.rig_from_args(args)
 
 
 _VALUES = st.one_of(

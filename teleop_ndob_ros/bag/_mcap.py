@@ -167,6 +167,7 @@ class ChunkRef:
     :param index: channel id -> (log_time_ns, offset in the uncompressed chunk), int64 (n, 2).
     :param loose: True for a pseudo-chunk of top-level (unchunked) Message records; its
         offsets are file offsets.
+    :param checked: its index has been verified against its bytes.
     """
 
     offset: int
@@ -180,6 +181,7 @@ class ChunkRef:
     index_offsets: dict[int, int] = field(default_factory=dict)
     index: dict[int, I64Array] | None = None
     loose: bool = False
+    checked: bool = False
 
 
 @dataclass(frozen=True)
@@ -294,9 +296,10 @@ class McapFile:
         """
         buf = self.chunk_bytes(chunk)
         index = self.chunk_index(chunk)
-        if not chunk.loose and not _index_matches(buf, index):
+        if not chunk.loose and not chunk.checked and not _index_matches(buf, index):
             chunk.index = _scan_chunk_messages(buf, self.path, chunk)[0]
             index = chunk.index
+        chunk.checked = True  # the bytes are CRC-checked on every decompression
         return buf, index
 
     def verify_chunks(self) -> list[LostChunk]:

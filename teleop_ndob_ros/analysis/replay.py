@@ -528,10 +528,11 @@ def run_replay_cli(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m teleop_ndob_ros.analysis.replay BAG [flags]``."""
+    from ..argtypes import OneLineParser
     from ..bag.errors import BagError
 
-    parser = argparse.ArgumentParser(prog='python -m teleop_ndob_ros.analysis.replay',
-                                     description=__doc__.split('\n\n')[0])
+    parser = OneLineParser(prog='python -m teleop_ndob_ros.analysis.replay',
+                           description=__doc__.split('\n\n')[0])
     add_replay_arguments(parser)
     args = parser.parse_args(argv)
     try:

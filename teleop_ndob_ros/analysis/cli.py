@@ -13,6 +13,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from .. import argtypes as at
 from ..bag.errors import BagError
 from ..config import ConfigError
 
@@ -127,13 +128,18 @@ DEFAULT_CLOCK_HZ = 40.0
 #: How long replay waits for subscribers before playing, and for acknowledgements (ms).
 DEFAULT_WAIT_FOR_SUBSCRIBERS_S = 5.0
 DEFAULT_WAIT_FOR_ALL_ACKED_MS = 5000
+#: ``--clock`` (0 = off) and ``--rate``: beyond these a playback starves or never ends.
+CLOCK_HZ = at.finite_float(0.0, 1000.0, unit='Hz; 0 = off')
+REPLAY_RATE = at.finite_float(0.001, 1000.0, unit='x real time')
+#: ``plot --dpi``: 600 dpi draws a 6.4 x 4.8 in figure on 11 Mpx.
+PLOT_DPI = at.finite_float(10.0, 600.0, unit='dots per inch')
 
 
 def add_replay_arguments(p: argparse.ArgumentParser) -> None:
     """The ``ros2 bag play`` flags we support (same names, same meaning)."""
     p.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
-    p.add_argument('-r', '--rate', type=float, default=1.0,
-                   help='rate at which to play back messages (> 0; default 1.0)')
+    p.add_argument('-r', '--rate', type=REPLAY_RATE, default=1.0,
+                   help='rate at which to play back messages (0.001 to 1000; default 1.0)')
     p.add_argument('-l', '--loop', action='store_true',
                    help='start over at the end of the bag and play forever')
     p.add_argument('--topics', nargs='+', default=[], metavar='T',
@@ -142,24 +148,27 @@ def add_replay_arguments(p: argparse.ArgumentParser) -> None:
                    help='topics not to replay')
     p.add_argument('-m', '--remap', nargs='+', default=[], metavar='OLD:=NEW',
                    help='topic remapping rules')
-    p.add_argument('--clock', type=float, nargs='?', const=DEFAULT_CLOCK_HZ, default=0.0,
+    p.add_argument('--clock', type=CLOCK_HZ, nargs='?', const=DEFAULT_CLOCK_HZ, default=0.0,
                    metavar='HZ', help='publish /clock at HZ from the bag time '
                    f'({DEFAULT_CLOCK_HZ:g} Hz when given without a value; off by default)')
-    p.add_argument('--start-offset', type=float, default=0.0, metavar='S',
+    p.add_argument('--start-offset', type=at.bag_time_s, default=0.0, metavar='S',
                    help='start the playback this many seconds into the bag')
     p.add_argument('-p', '--start-paused', action='store_true',
                    help='start paused; resume with Enter on stdin or SIGUSR1')
-    p.add_argument('-d', '--delay', type=float, default=0.0, metavar='S',
+    seconds = at.finite_float(0.0, 3600.0, unit='s')
+    p.add_argument('-d', '--delay', type=seconds, default=0.0, metavar='S',
                    help='sleep this long before playing (each loop; default 0)')
-    p.add_argument('--wait-for-subscribers', type=float, default=DEFAULT_WAIT_FOR_SUBSCRIBERS_S,
-                   metavar='S', help='before playing, wait up to S seconds until every '
+    p.add_argument('--wait-for-subscribers', type=seconds,
+                   default=DEFAULT_WAIT_FOR_SUBSCRIBERS_S, metavar='S',
+                   help='before playing, wait up to S seconds until every '
                    'replayed topic has a subscriber (default '
                    f'{DEFAULT_WAIT_FOR_SUBSCRIBERS_S:g}; 0: do not wait)')
-    p.add_argument('--wait-for-all-acked', type=int, default=DEFAULT_WAIT_FOR_ALL_ACKED_MS,
-                   metavar='MS', help='wait up to MS ms for reliable subscribers to '
+    p.add_argument('--wait-for-all-acked', type=at.bounded_int(-1, 3_600_000, unit='ms'),
+                   default=DEFAULT_WAIT_FOR_ALL_ACKED_MS, metavar='MS',
+                   help='wait up to MS ms for reliable subscribers to '
                    'acknowledge, at each pacing checkpoint and at the end (default '
                    f'{DEFAULT_WAIT_FOR_ALL_ACKED_MS}; 0: forever; -1: never, no pacing)')
-    p.add_argument('--domain-id', type=int, default=None, metavar='N',
+    p.add_argument('--domain-id', type=at.domain_id, default=None, metavar='N',
                    help='ROS domain id (default: ROS_DOMAIN_ID)')
 
 
@@ -177,7 +186,7 @@ def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser])
         "`simulate --json` for the run's recorded parameters.")
     p.add_argument('bag', metavar='BAG', help='bag directory or .mcap file')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
-    p.add_argument('--t-from', type=float, metavar='S',
+    p.add_argument('--t-from', type=at.bag_time_s, metavar='S',
                    help="skip samples before this scenario time (s; default: the run's)")
     p.add_argument('--allow-incomplete', action='store_true',
                    help='analyse what is readable of a bag whose recorder did not close it')
@@ -193,8 +202,9 @@ def add_parsers(subparsers: argparse._SubParsersAction[argparse.ArgumentParser])
     p.add_argument('--out', required=True, metavar='DIR', help='output directory')
     p.add_argument('--format', default='png', choices=('png', 'svg', 'pdf'),
                    help='file format (default: png)')
-    p.add_argument('--dpi', type=float, default=100.0, help='raster resolution (default 100)')
-    p.add_argument('--t-from', type=float, metavar='S', default=None,
+    p.add_argument('--dpi', type=PLOT_DPI, default=100.0,
+                   help='raster resolution (10 to 600; default 100)')
+    p.add_argument('--t-from', type=at.bag_time_s, metavar='S', default=None,
                    help='start the time axis here (s; default 0)')
     p.set_defaults(func=_guarded('plot', cmd_plot))
 

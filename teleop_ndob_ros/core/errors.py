@@ -26,3 +26,7 @@ class SamplingError(CoreError):
 
 class DivergenceError(CoreError):
     """A simulated state left its configured envelope or went non-finite."""
+
+
+class OutOfRangeError(CoreError):
+    """A scalar setting is outside the range the computation supports."""

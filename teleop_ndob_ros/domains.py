@@ -4,6 +4,10 @@ DDS discovery sees every participant on the host in the same domain. Each run (a
 takes a domain id from this registry: a lease file ``<dir>/<id>`` holding the owner's pid,
 created atomically with ``O_EXCL``. A lease whose owner is dead is taken over. Ids are drawn
 from ``[first, last]`` (default 1-200; ROS allows 0-232 with the default port mapping).
+
+An explicit id (``run --domain-id N``) is leased the same way with :func:`acquire_id`: it is
+refused while another live process holds it, unless that process is this one or one of its
+ancestors (a test that leased the id and starts the run).
 """
 
 from __future__ import annotations
@@ -33,6 +37,63 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+class DomainBusyError(RuntimeError):
+    """An explicit domain id is leased by another live run; names its pid and command."""
+
+
+def _ancestors(pid: int) -> set[int]:
+    out = set()
+    while pid > 1 and pid not in out:
+        out.add(pid)
+        try:
+            stat = Path(f'/proc/{pid}/stat').read_text()
+            pid = int(stat.rsplit(')', 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            break
+    return out
+
+
+def _command_of(pid: int) -> str:
+    try:
+        raw = Path(f'/proc/{pid}/cmdline').read_bytes()
+    except OSError:
+        return '?'
+    return ' '.join(a.decode(errors='replace') for a in raw.split(b'\0') if a)[:200] or '?'
+
+
+def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> bool:
+    """Lease one given domain id.
+
+    :return: True if this call created the lease (release it with :func:`release`), False
+        if this process or one of its ancestors already holds it (nothing to release).
+    :raises DomainBusyError: if another live process holds it.
+    """
+    pid = os.getpid() if owner_pid is None else owner_pid
+    path = _registry() / str(domain_id)
+    for _ in range(3):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                holder = int(path.read_text().strip() or 0)
+            except (OSError, ValueError):
+                holder = 0
+            if holder and _alive(holder):
+                if holder in _ancestors(pid):
+                    return False
+                raise DomainBusyError(
+                    f'domain {domain_id} is held by another run: pid {holder} '
+                    f'({_command_of(holder)}); choose another --domain-id or omit it to '
+                    'lease a free one') from None
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()  # stale lease: its owner is gone
+            continue
+        with os.fdopen(fd, 'w') as f:
+            f.write(str(pid))
+        return True
+    raise DomainBusyError(f'domain {domain_id}: could not take its lease in {path}')
 
 
 def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None = None) -> int:

@@ -40,6 +40,7 @@ JOINT_STATE = 'sensor_msgs/msg/JointState'
 FLOAT64_ARRAY = 'std_msgs/msg/Float64MultiArray'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
+LOG_TYPE = 'rcl_interfaces/msg/Log'
 
 HUMAN_FORCE = Topic('human/force', FLOAT64_ARRAY, '[Fx, Fy] human force at the master tip, N')
 MASTER_STATE = Topic(
@@ -66,6 +67,11 @@ DIAGNOSTICS = Topic(
     'diagnostics', DIAGNOSTICS_TYPE,
     'per-node timing (period jitter, missed deadlines, input age) and rejected-input counts',
     pub_depth=100, sub_depth=10)
+
+#: Every node's log (rclpy publishes it; the run records it and relays warnings to stderr).
+#: rcl offers it RELIABLE, TRANSIENT_LOCAL, depth 1000.
+ROSOUT = Topic('/rosout', LOG_TYPE, "every node's log messages (rcl_interfaces/msg/Log)",
+               pub_depth=1000, sub_depth=100)
 
 #: Every topic of the graph, in data-flow order (the order in which a lockstep step visits them).
 GRAPH_TOPICS: tuple[Topic, ...] = (

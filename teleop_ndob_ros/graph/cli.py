@@ -12,6 +12,9 @@ from typing import Any
 
 from ..params import TIMING_MODES
 from .runner import EXECUTORS, GRAPH_TIMEOUT_S, SLAVES, STEP_TIMEOUT_S
+from .verdict import Thresholds
+
+_TH = Thresholds()
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -36,14 +39,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--record', metavar='DIR', help='keep the rosbag2 MCAP bag of the run')
     p.add_argument('--overwrite', action='store_true', help='replace an existing --record DIR')
     p.add_argument('--step-timeout', type=float, default=STEP_TIMEOUT_S, metavar='S',
-                   help=f'lockstep: a step waiting longer is an error naming the node '
-                   f'(default {STEP_TIMEOUT_S:g} s)')
+                   help=f'lockstep: a step waiting longer is reported as slow; the run fails '
+                   f'only if a node is dead or stopped (default {STEP_TIMEOUT_S:g} s)')
     p.add_argument('--graph-timeout', type=float, default=GRAPH_TIMEOUT_S, metavar='S',
                    help=f'wait this long for every node to be up and matched '
                    f'(default {GRAPH_TIMEOUT_S:g} s)')
     p.add_argument('--allow-restart', action='store_true',
                    help='a node process that exits is reported, not fatal: restart it by hand')
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    p.add_argument('--strict', action='store_true',
+                   help='a degraded verdict (rejections, watchdog trips) exits 3')
+    p.add_argument('--max-reject-share', type=float, default=_TH.max_reject_share,
+                   metavar='F', help='failed when a node rejects more than this share of '
+                   f'one input (default {_TH.max_reject_share:g})')
+    p.add_argument('--degraded-reject-share', type=float,
+                   default=_TH.degraded_reject_share, metavar='F',
+                   help='degraded when a node rejects more than this share of one input '
+                   f'(default {_TH.degraded_reject_share:g}: any rejection)')
+    p.add_argument('--min-samples-share', type=float, default=_TH.min_samples_share,
+                   metavar='F', help='failed when fewer than this share of the planned '
+                   f'commands were published (default {_TH.min_samples_share:g})')
 
 
 def add_parsers(sub: Any) -> None:
@@ -56,10 +71,17 @@ def add_parsers(sub: Any) -> None:
 def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     from ..cli import CliError, eprint, format_metrics_table, rig_from_args
     from .runner import RunError, print_result, run_graph
+    from .verdict import ThresholdError
 
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise CliError(f'--domain-id {args.domain_id}: expected 0 to 232')
     rig = rig_from_args(args)  # every config error before any node starts
+    try:
+        thresholds = Thresholds(max_reject_share=args.max_reject_share,
+                                degraded_reject_share=args.degraded_reject_share,
+                                min_samples_share=args.min_samples_share)
+    except ThresholdError as exc:
+        raise CliError(str(exc)) from None
     try:
         result = run_graph(
             rig, scenario=args.scenario, timing=args.timing,
@@ -67,7 +89,8 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             domain_id=args.domain_id, record_dir=args.record, overwrite=args.overwrite,
             executor=args.executor, step_timeout_s=args.step_timeout,
             graph_timeout_s=args.graph_timeout, allow_restart=args.allow_restart,
-            t_from_s=args.t_from, quiet=args.quiet,
+            t_from_s=args.t_from, quiet=args.quiet, thresholds=thresholds,
+            strict=args.strict,
             argv=argv if argv is not None else ['teleop-ndob', *sys.argv[1:]])
     except RunError as exc:
         raise CliError(str(exc)) from None

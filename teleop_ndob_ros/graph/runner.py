@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
+import math
 import os
 import shutil
 import signal
@@ -50,9 +52,20 @@ from typing import Any
 import numpy as np
 
 from .. import __version__, topics
+from ..bag.writer import RUN_RECORD_NAME
 from ..config import load_config, resolve, write_params_file
 from ..params import NODE_NAMES, RigParams
 from .coordinator import NS, CoordinatorNode, blame, chain
+from .verdict import (
+    DEGRADED,
+    EXIT_DEGRADED,
+    FAILED,
+    RunFacts,
+    StreamWatch,
+    Thresholds,
+    Verdict,
+    judge,
+)
 
 #: how often the runner looks at its children, the step timeout and the clock (s).
 POLL_S = 0.05
@@ -63,8 +76,15 @@ STOP_TIMEOUTS_S = (3.0, 2.0, 2.0)
 GRAPH_TIMEOUT_S = 30.0
 #: the graph must stay complete this long before stepping (s); see :func:`_wait_graph`.
 GRAPH_SETTLE_S = 1.0
-#: default lockstep step timeout (s).
+#: default lockstep step timeout (s): a step waiting longer is reported as slow (and the
+#: nodes checked); it fails only when a node is dead or stopped, or the graph broke.
 STEP_TIMEOUT_S = 5.0
+#: while a step is slow, check the graph's endpoints this often (s).
+STALL_CHECK_S = 1.0
+#: node warnings relayed to stderr: at most LOG_BURST lines per node per LOG_WINDOW_S.
+LOG_BURST, LOG_WINDOW_S = 5, 5.0
+#: an explicit --domain-id: look this long for another rig before starting (s).
+PROBE_S = 1.5
 #: lockstep: wait at most this long after the last command for the recorder's last samples.
 DRAIN_TIMEOUT_S = 5.0
 EXECUTORS = ('events', 'single_threaded')
@@ -101,6 +121,9 @@ class RunResult:
         the child's exit was seen within one poll).
     :param recorder_wait_s: lockstep: wall time stepping paused for the recorder to catch up
         (back-pressure, see :class:`~.coordinator.CoordinatorNode`).
+    :param verdict: ok / degraded / failed with its findings (:mod:`.verdict`).
+    :param strict: a degraded verdict fails the run (exit 3).
+    :param slow_steps: lockstep: steps that waited longer than the step timeout.
     """
 
     ok: bool
@@ -128,23 +151,33 @@ class RunResult:
     detect_s: float | None = None
     cpu_pct: dict[str, float] = field(default_factory=dict)
     recorder_wait_s: float = 0.0
+    verdict: Verdict | None = None
+    strict: bool = False
+    slow_steps: int = 0
 
     @property
     def exit_code(self) -> int:
-        """The ``run`` command's exit status: 0 ok, 130/143 for SIGINT/SIGTERM, 1 else."""
-        if self.ok:
-            return EXIT_OK
+        """The ``run`` command's exit status: 0 ok (or degraded without ``strict``),
+        130/143 for SIGINT/SIGTERM, 3 degraded with ``strict``, 1 else."""
         if self.interrupted == 'SIGINT':
             return 130
         if self.interrupted == 'SIGTERM':
             return 143
-        return EXIT_FAILED
+        if not self.ok:
+            return EXIT_FAILED
+        if self.verdict is not None and self.verdict.status == FAILED:
+            return EXIT_FAILED
+        if self.strict and self.verdict is not None and self.verdict.status == DEGRADED:
+            return EXIT_DEGRADED
+        return EXIT_OK
 
     def as_json(self) -> dict[str, Any]:
         """The ``run --json`` object: the metrics keys plus the run's own."""
         out: dict[str, Any] = dict(self.metrics or {})
         out.update({
-            'ok': self.ok, 'error': self.error, 'failed_node': self.failed_node,
+            'ok': self.exit_code == EXIT_OK, 'error': self.error,
+            'verdict': self.verdict.as_dict() if self.verdict is not None else None,
+            'strict': self.strict, 'slow_steps': self.slow_steps, 'failed_node': self.failed_node,
             'interrupted': self.interrupted, 'timing': self.timing,
             'single_process': self.single_process, 'slave': self.slave,
             'master': self.master, 'executor': self.executor, 'domain_id': self.domain_id,
@@ -358,7 +391,7 @@ class GraphCheck:
                            f'of {want} subscriptions')
         for e in getattr(self.recorder, '_entries', ()):  # TODO(bag): a public API
             handle = getattr(e, 'handle', None)
-            if handle is None:
+            if handle is None or e.name in _UNCHECKED_TOPICS:
                 continue
             want = len(self._names('pub', e.name))
             got = handle.get_publisher_count()
@@ -366,6 +399,29 @@ class GraphCheck:
                 out.append(f"the recorder's {e.name} subscription is matched with {got} of "
                            f'{want} publishers')
         return out
+
+
+def other_rig(node: Any, own: Sequence[str] = ()) -> str | None:
+    """Another rig on this domain, as one phrase naming it, or None.
+
+    A rig is another ``/clock`` publisher, or another coordinator, recorder or rig node:
+    ``own`` lists the names of this run's nodes (each may appear once).
+
+    :param node: any node of this run (for the graph queries).
+    """
+    names = [n for n, _ns in node.get_node_names_and_namespaces()]
+    mine = set(own)
+    for name in ('coordinator', 'recorder', *NODE_NAMES):
+        n = names.count(name)
+        if n > (1 if name in mine else 0):
+            return f'another node named {name} (a second rig, {n} on the graph)'
+    clock = node.resolve_topic_name(topics.CLOCK.name)
+    pubs = [i.node_name for i in node.get_publishers_info_by_topic(clock)]
+    ours = 1 if 'coordinator' in mine else 0
+    if len(pubs) > ours:
+        others = sorted(set(pubs) - {'coordinator'}) or ['coordinator']
+        return f'another /clock publisher (node {", ".join(others)})'
+    return None
 
 
 # -- realtime figures ---------------------------------------------------------------------------
@@ -444,6 +500,72 @@ def last_diagnostics(reader: Any) -> dict[str, dict[str, str]]:
     return out
 
 
+# -- what the recorder's take thread tells the runner -------------------------------------------
+class DiagnosticsTap:
+    """The values of each node's latest ``diagnostics`` status (a recorder tap)."""
+
+    def __init__(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self._type = DiagnosticArray
+        self.latest: dict[str, dict[str, str]] = {}
+
+    def __call__(self, data: bytes, _recv_ns: int) -> None:
+        from rclpy.serialization import deserialize_message
+
+        arr = deserialize_message(data, self._type)
+        for st in arr.status:
+            self.latest[st.name] = {kv.key: kv.value for kv in st.values}
+
+
+class LogRelay:
+    """Warnings and errors of the nodes' ``/rosout`` to stderr, one line each, prefixed
+    with the node's name, at most :data:`LOG_BURST` lines per node per :data:`LOG_WINDOW_S`
+    (the next line says how many were held back). Nodes whose log already reaches this
+    process's stderr (those in this process) are skipped."""
+
+    WARN = 30
+
+    def __init__(self, progress: Progress, *, skip: set[str] | None = None,
+                 stream: Any = None) -> None:
+        from rcl_interfaces.msg import Log
+
+        self._type = Log
+        self.progress = progress
+        self.skip = skip if skip is not None else set()
+        self.stream = stream if stream is not None else sys.stderr
+        self._lock = threading.Lock()
+        self._window: dict[str, tuple[float, int, int]] = {}  # name -> (start, shown, held)
+        self.relayed = 0
+        self.held = 0
+
+    def __call__(self, data: bytes, _recv_ns: int) -> None:
+        from rclpy.serialization import deserialize_message
+
+        msg = deserialize_message(data, self._type)
+        if msg.level < self.WARN or msg.name in self.skip:
+            return
+        self.relay(msg.name, int(msg.level), msg.msg)
+
+    def relay(self, name: str, level: int, text: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            start, shown, held = self._window.get(name, (now, 0, 0))
+            if now - start >= LOG_WINDOW_S:
+                start, shown = now, 0
+            if shown >= LOG_BURST:
+                self._window[name] = (start, shown, held + 1)
+                self.held += 1
+                return
+            self._window[name] = (start, shown + 1, 0)
+            lvl = {30: 'WARN', 40: 'ERROR', 50: 'FATAL'}.get(level, str(level))
+            more = f' ({held} more held back)' if held else ''
+            first = text.splitlines()[0] if text else ''
+            self.progress.end_line()
+            print(f'run: [{name}] {lvl}: {first}{more}', file=self.stream, flush=True)
+            self.relayed += 1
+
+
 # -- the run --------------------------------------------------------------------------------
 class _Signals:
     """SIGINT/SIGTERM set a flag the run loop reads (main thread only)."""
@@ -509,6 +631,8 @@ class Progress:
         self._next = 0.0
         self._last: tuple[float, int] | None = None
         self._dirty = False
+        #: a slow step, shown at the end of the progress line
+        self.note = ''
 
     def say(self, text: str) -> None:
         if not self.enabled:
@@ -527,7 +651,7 @@ class Progress:
             rate = (steps - self._last[1]) / (now - self._last[0])
         self._last = (now, steps)
         line = (f'sim {sim:8.3f} / {coord.duration_s:g} s   {sim / wall if wall > 0 else 0:5.2f}x '
-                f'real time   {rate:8,.0f} steps/s')
+                f'real time   {rate:8,.0f} steps/s' + (f'   {self.note}' if self.note else ''))
         if self.tty:
             print(f'\rrun: {line}', end='', file=self.stream, flush=True)
             self._dirty = True
@@ -548,7 +672,8 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
               overwrite: bool = False, executor: str = 'events',
               step_timeout_s: float = STEP_TIMEOUT_S, graph_timeout_s: float = GRAPH_TIMEOUT_S,
               allow_restart: bool = False, t_from_s: float | None = None, quiet: bool = False,
-              argv: Sequence[str] | None = None,
+              argv: Sequence[str] | None = None, thresholds: Thresholds | None = None,
+              strict: bool = False,
               on_started: Callable[[dict[str, Any]], None] | None = None,
               on_poll: Callable[[CoordinatorNode], None] | None = None) -> RunResult:
     """Run the graph once; see the module docstring.
@@ -565,8 +690,12 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     :param domain_id: ROS domain; default: a leased private one.
     :param record_dir: keep the bag there (else a temporary bag, deleted at the end).
     :param executor: ``events`` (EventsExecutor) or ``single_threaded``, in the runner.
-    :param step_timeout_s: lockstep: a step taking longer (wall) is an error naming the node.
+    :param step_timeout_s: lockstep: a step taking longer (wall) is reported as slow in the
+        progress line and counted (:attr:`RunResult.slow_steps`); it fails only if a node
+        is dead or stopped, or the graph broke.
     :param graph_timeout_s: wait this long for the graph to come up.
+    :param thresholds: when the verdict is degraded or failed (:class:`.verdict.Thresholds`).
+    :param strict: a degraded verdict fails the run (exit 3).
     :param allow_restart: a node process that exits is reported, not fatal (it can be
         restarted by hand on the same domain with the same params file).
     :param on_started: called once stepping starts with ``{'domain_id', 'params_file',
@@ -603,27 +732,37 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
         raise RunError(f'--slave {slave!r}: expected one of {list(SLAVES)}')
     if executor not in EXECUTORS:
         raise RunError(f'--executor {executor!r}: expected one of {list(EXECUTORS)}')
-    if not step_timeout_s > 0:
-        raise RunError(f'--step-timeout {step_timeout_s}: expected a positive number of s')
+    for opt, value in (('--step-timeout', step_timeout_s), ('--graph-timeout', graph_timeout_s)):
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise RunError(f'{opt} {value}: expected a positive, finite number of s')
+    thresholds = thresholds if thresholds is not None else Thresholds()
     master_kind, master_bag = parse_master(master)
     if master_bag is not None and not Path(master_bag).exists():
         raise RunError(f'--master replay:{master_bag}: no such bag')
     if record_dir is not None and Path(record_dir).exists() and not overwrite:
         raise RunError(f'--record {record_dir}: already exists (pass --overwrite to replace '
                        'it)')
+    if record_dir is not None:
+        check_record_dir(Path(record_dir))
 
     nodes = [n for n in NODE_NAMES
              if not (n == 'slave_sim' and slave == 'external')
              and not (n in ('human_force', 'master_sim') and master_kind != 'sim')]
-    leased = domain_id is None
-    if domain_id is None:
-        from ..domains import acquire
+    from ..domains import DomainBusyError, acquire, acquire_id
 
+    probe_domain = domain_id is not None
+    if domain_id is None:
         domain_id = acquire()
+        leased = True
+    else:
+        try:
+            leased = acquire_id(domain_id)
+        except DomainBusyError as exc:
+            raise RunError(f'--domain-id {domain_id}: {exc}') from None
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     tmp = Path(tempfile.mkdtemp(prefix='teleop_ndob_run_'))
     result = RunResult(ok=False, timing=timing, single_process=single_process, slave=slave,
-                       master=master, executor=executor, domain_id=domain_id)
+                       master=master, executor=executor, domain_id=domain_id, strict=strict)
     progress = Progress(not quiet)
     try:
         params_file = write_params_file(rig, tmp / 'params.yaml')
@@ -639,7 +778,8 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
              params_file=params_file, bag=bag, overwrite=overwrite, record=record,
              step_timeout_s=step_timeout_s, graph_timeout_s=graph_timeout_s,
              allow_restart=allow_restart, on_started=on_started, on_poll=on_poll,
-             recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError))
+             recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError),
+             thresholds=thresholds, probe_domain=probe_domain)
         if bag.exists():
             _analyse(result, bag, rig, t_from_s)
         result.bag_path = str(bag) if record_dir is not None else None
@@ -651,6 +791,35 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
 
             release(domain_id)
     return result
+
+
+def check_record_dir(path: Path) -> None:
+    """Refuse a ``--record`` directory that cannot be written, before anything starts.
+
+    :raises RunError: one line naming the directory and why (read-only, not a directory,
+        a pseudo file system such as /proc or /sys).
+    """
+    path = path.absolute()
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    real = parent.resolve()
+    if real.parts[1:2] in (('proc',), ('sys',), ('dev',)):
+        raise RunError(f'--record {path}: /{real.parts[1]} is a kernel pseudo file system, '
+                       'not a place for a bag')
+    if not parent.is_dir():
+        raise RunError(f'--record {path}: {parent} is not a directory')
+    probe = parent / f'.teleop_ndob_write_probe_{os.getpid()}'
+    try:
+        fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    except OSError as exc:
+        why = {errno.EROFS: 'read-only file system', errno.EACCES: 'permission denied',
+               errno.EPERM: 'permission denied', errno.ENOSPC: 'no space left'
+               }.get(exc.errno or 0, exc.strerror or str(exc))
+        raise RunError(f'--record {path}: cannot write in {parent}: {why}') from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        probe.unlink()
 
 
 def _analyse(result: RunResult, bag: Path, rig: RigParams, t_from_s: float | None) -> None:
@@ -674,14 +843,23 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
          master_bag: str | None, tmp: Path, params_file: Path, bag: Path, overwrite: bool,
          record: dict[str, str], step_timeout_s: float, graph_timeout_s: float,
          allow_restart: bool, on_started: Callable[[dict[str, Any]], None] | None,
-         on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...]
-         ) -> None:
+         on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...],
+         thresholds: Thresholds, probe_domain: bool) -> None:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
     RecorderConfig, RecorderNode, graph_topics, BagError = recorder_parts
+    from ..nodes.recorder import recorded_topic
+
     lockstep = rig.common.timing == 'lockstep'
+    diag_tap = DiagnosticsTap()
+    relay = LogRelay(progress, skip={'coordinator', 'recorder', 'master_replay'})
+    slave_watch = StreamWatch()
+    taps: dict[str, Any] = {topics.DIAGNOSTICS.name: diag_tap, topics.ROSOUT.name: relay}
+    if not lockstep:
+        taps[topics.SLAVE_STATE.name] = slave_watch
+    go_ns: list[int] = []
     procs: list[NodeProcess] = []
     in_process: dict[str, Any] = {}
     ctx = Context()
@@ -695,9 +873,10 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
     with _Signals() as sigs:
         try:
             recorder = RecorderNode(
-                RecorderConfig(out_dir=str(bag), topics=graph_topics(), overwrite=overwrite,
-                               clock='sim' if lockstep else 'ros'),
-                run_record=record, context=ctx)
+                RecorderConfig(out_dir=str(bag), topics=(
+                    *graph_topics(), recorded_topic(topics.ROSOUT, transient_local=True)),
+                    overwrite=overwrite, clock='sim' if lockstep else 'ros'),
+                run_record=record, taps=taps, context=ctx)
             ex.add_node(recorder)
             cmd_topic = '/' + topics.SLAVE_COMMAND.name
 
@@ -713,7 +892,10 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
 
                 replay = make_master_replay(master_bag, timing=rig.common.timing, context=ctx)
                 ex.add_node(replay)
+            if probe_domain and not _probe_domain(ex, coord, result, sigs):
+                return
             if result.single_process:
+                relay.skip.update(nodes)
                 for name in nodes:
                     node = _node_class(name)(
                         context=ctx, cli_args=['--ros-args', '--params-file', str(params_file)])
@@ -740,8 +922,9 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                                             nodes=nodes),
                                local_nodes=[coord, recorder, *in_process.values(),
                                             *([replay] if replay else [])])
+            own = ['coordinator', 'recorder', *nodes]
             if not _wait_graph(ex, check, procs, in_process, sigs, result, graph_timeout_s,
-                               allow_restart):
+                               allow_restart, own):
                 return
             progress.say('graph complete; ' + ('stepping' if lockstep else 'go'))
             for p in procs:
@@ -752,12 +935,14 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
             if replay is not None and not lockstep:
                 replay.start()
             coord.start()
+            go_ns.append(time.time_ns())
             if on_started is not None:
                 on_started({'domain_id': result.domain_id, 'params_file': str(params_file),
                             'pids': dict(result.node_pids)})
             _step(ex, coord, recorder, procs, in_process, sigs, result, progress,
-                  step_timeout_s, allow_restart, on_poll)
+                  step_timeout_s, allow_restart, on_poll, check)
             coord.stop()
+            go_ns.append(time.time_ns())
             t_end = time.monotonic()
             started = coord.started_at if coord.started_at is not None else t_end
             result.wall_s = (coord.finished_at or t_end) - started
@@ -791,7 +976,19 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
             if recorder is not None:
                 with contextlib.suppress(Exception):
                     ex.remove_node(recorder)
-                recorder.destroy_node()  # closes the bag: complete and valid
+
+                def final_records() -> dict[str, dict[str, str]]:
+                    if recorder.write_error is not None and result.error is None:
+                        result.ok = False
+                        result.error = f'recording failed: {recorder.write_error}'
+                    if not go_ns:  # never started stepping: nothing to judge
+                        return {}
+                    _judge(result, rig, thresholds, diag_tap, recorder, slave_watch, go_ns)
+                    assert result.verdict is not None
+                    return {RUN_RECORD_NAME: {**_strings(record),
+                                              **result.verdict.as_record()}}
+                recorder.close(final_records)  # the bag: complete and valid
+                recorder.destroy_node()
                 if recorder.write_error is not None and result.error is None:
                     result.ok = False
                     result.error = f'recording failed: {recorder.write_error}'
@@ -802,6 +999,55 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
             with contextlib.suppress(Exception):
                 ex.shutdown()
             rclpy.try_shutdown(context=ctx)
+
+
+def _strings(record: dict[str, Any]) -> dict[str, str]:
+    import json
+
+    return {str(k): v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+            for k, v in record.items()}
+
+
+def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: DiagnosticsTap,
+           recorder: Any, watch: StreamWatch, go_ns: list[int]) -> None:
+    """The verdict (:mod:`.verdict`) of the run, into ``result``."""
+    c = rig.common
+    lockstep = c.timing == 'lockstep'
+    period_ns = round(1e9 / c.rate_hz)
+    n = int(round(c.duration_s * 1e9 / period_ns))
+    facts = RunFacts(
+        timing=c.timing, planned_commands=n + 1 if lockstep else n,
+        diagnostics=dict(diag.latest),
+        recorded={k: v.recorded for k, v in recorder.counters().items()},
+        error=result.error, slave_watch=watch, go_ns=go_ns[0],
+        end_ns=go_ns[1] if len(go_ns) > 1 else None,
+        state_timeout_s=rig.ttc.state_timeout_s,
+        interrupted=result.interrupted is not None)
+    result.verdict = verdict = judge(facts, thresholds)
+    if result.ok and verdict.status == FAILED:
+        result.ok = False
+        first = next(f for f in verdict.findings if f.severity == FAILED)
+        result.error = first.message
+        result.failed_node = next((f.node for f in verdict.findings
+                                   if f.severity == FAILED and f.node), None)
+
+
+def _probe_domain(ex: Any, coord: CoordinatorNode, result: RunResult, sigs: _Signals) -> bool:
+    """An explicit domain id: look for another rig for :data:`PROBE_S` before any node
+    starts (discovery takes 0.4-2.5 s); False (and the error set) if there is one."""
+    deadline = time.monotonic() + PROBE_S
+    while time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=POLL_S)
+        if sigs.received is not None:
+            result.interrupted = signal.Signals(sigs.received).name
+            result.error = f'interrupted by {result.interrupted} before the graph was up'
+            return False
+        other = other_rig(coord, ['coordinator', 'recorder'])
+        if other is not None:
+            result.error = (f'refusing to start: domain {result.domain_id} already has a rig: '
+                            f'{other}')
+            return False
+    return True
 
 
 def _own_cpu_s() -> float:
@@ -841,7 +1087,7 @@ def _check_nodes(procs: Sequence[NodeProcess], in_process: dict[str, Any], resul
 
 def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
                 in_process: dict[str, Any], sigs: _Signals, result: RunResult,
-                timeout_s: float, allow_restart: bool) -> bool:
+                timeout_s: float, allow_restart: bool, own: Sequence[str]) -> bool:
     deadline = time.monotonic() + timeout_s
     next_check = 0.0
     complete_since: float | None = None
@@ -861,6 +1107,11 @@ def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
             return False
         if not _check_nodes(procs, in_process, result, False, None):
             return False
+        other = other_rig(check.coord, own)
+        if other is not None:
+            result.error = (f'refusing to start: domain {result.domain_id} has another rig: '
+                            f'{other}')
+            return False
         missing = check.missing()
         if missing:
             complete_since = None
@@ -879,8 +1130,10 @@ def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
 def _step(ex: Any, coord: CoordinatorNode, recorder: Any, procs: Sequence[NodeProcess],
           in_process: dict[str, Any], sigs: _Signals, result: RunResult, progress: Progress,
           step_timeout_s: float, allow_restart: bool,
-          on_poll: Callable[[CoordinatorNode], None] | None) -> None:
+          on_poll: Callable[[CoordinatorNode], None] | None, check: GraphCheck) -> None:
     chain_ = chain(slave=result.slave, master=result.master)
+    slow_k = -1            # the last step reported as slow
+    next_graph_check = 0.0
     # The executor dispatches callbacks in its own loop (C++ for the EventsExecutor) and
     # returns every POLL_S for the checks below: one return to Python per poll, not per
     # callback.
@@ -894,27 +1147,66 @@ def _step(ex: Any, coord: CoordinatorNode, recorder: Any, procs: Sequence[NodePr
             return
         if not _check_nodes(procs, in_process, result, allow_restart, coord.sim_elapsed_s(now)):
             return
-        if coord.stalled(now, step_timeout_s) and coord.paused:
-            result.error = (f'lockstep step {coord.k}: the recorder fell more than '
-                            f'{step_timeout_s:g} s behind the graph')
+        if recorder.write_error is not None:  # disk full: stop at the first write error
+            result.error = (f'recording failed at sim t = {coord.sim_elapsed_s(now):.3f} s: '
+                            f'{recorder.write_error}')
             return
+        progress.note = ''
         if coord.stalled(now, step_timeout_s):
-            counts = {name: c.received for name, c in recorder.counters().items()}
-            node, topic = blame(counts, coord.k, chain_)
+            # Slow is not dead: a step waits as long as every node lives and the graph holds.
+            waited = now - (coord.last_progress or now)
             t = coord.k * coord.period_ns / NS
-            result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) timed out after '
-                            f'{step_timeout_s:g} s: {node} did not publish {topic} '
-                            f'(received {counts.get("/" + topic, 0)} of {coord.k + 1})')
-            result.failed_node = node
-            tail = next((p.log_tail() for p in procs if p.name == node), '')
-            if tail:
-                result.error += f'; its last output:\n{tail}'
-            return
+            if coord.paused:
+                waiting = 'the recorder'
+                if not recorder.alive:
+                    result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s): the '
+                                    "recorder's threads stopped")
+                    result.failed_node = 'recorder'
+                    return
+            else:
+                counts = {name: c.received for name, c in recorder.counters().items()}
+                node, topic = blame(counts, coord.k, chain_)
+                waiting = f'{node} ({topic}: {counts.get("/" + topic, 0)} of {coord.k + 1})'
+                stopped = [(p, st) for p in procs if (st := proc_state(p.pid)) in STOPPED]
+                if stopped:
+                    p, st = stopped[0]
+                    result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) stalled '
+                                    f'for {waited:.1f} s: node {p.name} (pid {p.pid}) is '
+                                    f'stopped (/proc state {st}: SIGSTOP or a debugger); '
+                                    f'waiting for {waiting}')
+                    result.failed_node = p.name
+                    return
+                if now >= next_graph_check:
+                    next_graph_check = now + STALL_CHECK_S
+                    missing = check.missing()
+                    if missing:
+                        result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) '
+                                        f'stalled for {waited:.1f} s: the graph broke: '
+                                        + '; '.join(missing))
+                        first = missing[0].split(' ', 1)[0]
+                        result.failed_node = first if first in NODE_NAMES else None
+                        return
+            if coord.k != slow_k:
+                slow_k = coord.k
+                result.slow_steps += 1
+            progress.note = f'step {coord.k} slow: {waited:.1f} s waiting for {waiting}'
         coord.poll(now)
         if on_poll is not None:
             on_poll(coord)
         progress.update(now, coord, coord.commands)
     result.ok = True
+
+
+#: /proc/<pid>/stat states of a stopped process (SIGSTOP, tracing stop).
+STOPPED = ('T', 't')
+
+
+def proc_state(pid: int) -> str | None:
+    """The state letter of a process (``R``, ``S``, ``T`` stopped, ``Z`` ...), None if gone."""
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
 
 
 def _drain(ex: Any, coord: CoordinatorNode, recorder: Any, result: RunResult) -> None:
@@ -942,6 +1234,14 @@ def print_result(result: RunResult, *, json_out: bool,
 
     if result.error:
         eprint(f'teleop-ndob run: error: {result.error}')
+    v = result.verdict
+    if v is not None:
+        for f in v.findings:
+            if f.message != result.error:
+                eprint(f'run: {f.severity}: {f.message}')
+        if v.status != 'ok' or result.ok:
+            strict = ' (--strict: exit 3)' if result.strict and v.status == DEGRADED else ''
+            eprint(f'run: verdict {v.status}{strict}')
     if result.ok:
         eprint(f'run: {result.steps} steps in {result.wall_s:.2f} s '
                f'({result.steps_per_s:,.0f} steps/s, {result.real_time_factor:.2f}x real time)')
@@ -956,7 +1256,7 @@ def print_result(result: RunResult, *, json_out: bool,
                f"{f(r['latency_p99_us'], '.0f')} us")
     if result.metrics_error:
         eprint(f'run: no metrics: {result.metrics_error}')
-    if result.bag_path:
+    if result.bag_path and any(Path(result.bag_path).glob('*.mcap')):
         eprint(f'run: recorded {result.bag_path}')
     if json_out:
         print(json.dumps(result.as_json(), sort_keys=True, default=str))

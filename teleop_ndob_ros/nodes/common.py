@@ -247,6 +247,37 @@ class RigNode(Node):
         if self._live_specs:
             self.add_on_set_parameters_callback(self._on_set_parameters)
 
+    # -- traffic counters -----------------------------------------------------------------
+    # ``published.<topic>`` and ``received.<topic>`` in the diagnostics let the runner check
+    # the bag against what each node says it sent (a recorder that lost data) and put a
+    # node's rejections in proportion to its inputs.
+    def create_publisher(self, msg_type: Any, topic: str, *args: Any, **kwargs: Any) -> Any:
+        pub = super().create_publisher(msg_type, topic, *args, **kwargs)
+        counters = self.__dict__.get('counters')  # None while rclpy's Node.__init__ runs
+        if counters is not None and topic != topics.DIAGNOSTICS.name:
+            key = f'published.{topic}'
+            counters[key] = 0
+            publish = pub.publish
+
+            def counted(msg: Any) -> None:
+                publish(msg)
+                counters[key] += 1
+            pub.publish = counted  # type: ignore[method-assign]
+        return pub
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[..., None],
+                            *args: Any, **kwargs: Any) -> Any:
+        counters = self.__dict__.get('counters')
+        if counters is None:
+            return super().create_subscription(msg_type, topic, callback, *args, **kwargs)
+        key = f'received.{topic}'
+        counters[key] = 0
+
+        def counted(*cb_args: Any) -> None:
+            counters[key] += 1
+            callback(*cb_args)
+        return super().create_subscription(msg_type, topic, counted, *args, **kwargs)
+
     # -- time ----------------------------------------------------------------------------
     def stamp_of(self, k: int) -> int:
         """ROS stamp (ns) of sample ``k``."""

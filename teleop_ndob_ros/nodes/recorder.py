@@ -31,7 +31,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,7 +45,7 @@ from .. import __version__
 from ..bag import BagError, BagWriter, QosProfileSpec
 from ..bag.msgdefs import has_leading_stamp, normalize_type_name
 from ..bag.writer import CLOCK_KEY, RECORDER_RECORD_NAME
-from ..topics import BY_NAME, CLOCK_TYPE, GRAPH_TOPICS
+from ..topics import BY_NAME, CLOCK_TYPE, GRAPH_TOPICS, Topic
 
 _STAMP = struct.Struct('<iI')
 _INFINITE_NS = 2**63 - 1
@@ -61,12 +61,15 @@ class RecordedTopic:
     :param type_name: ``pkg/msg/Type``; ``''`` to take it from the graph once published.
     :param reliable: RELIABLE (True) or BEST_EFFORT subscription.
     :param pub_depth: the publishers' KEEP_LAST depth (stored as the offered QoS).
+    :param transient_local: subscribe TRANSIENT_LOCAL, so what the publishers keep for late
+        joiners (``/rosout``) is recorded too.
     """
 
     name: str
     type_name: str = ''
     reliable: bool = True
     pub_depth: int = 100
+    transient_local: bool = False
 
 
 @dataclass(frozen=True)
@@ -133,8 +136,7 @@ def graph_topics(names: Sequence[str] | None = None) -> tuple[RecordedTopic, ...
     otherwise its type is taken from the graph.
     """
     if names is None:
-        return tuple(RecordedTopic(t.name, t.type_name, t.reliable, t.pub_depth)
-                     for t in GRAPH_TOPICS)
+        return tuple(recorded_topic(t) for t in GRAPH_TOPICS)
     out = []
     for spec in names:
         name, _, type_name = spec.partition(':')
@@ -144,6 +146,16 @@ def graph_topics(names: Sequence[str] | None = None) -> tuple[RecordedTopic, ...
         else:
             out.append(RecordedTopic(name, normalize_type_name(type_name) if type_name else ''))
     return tuple(out)
+
+
+def recorded_topic(topic: Topic, *, transient_local: bool = False) -> RecordedTopic:
+    """A :class:`~teleop_ndob_ros.topics.Topic` of the rig as a topic to record."""
+    return RecordedTopic(topic.name, topic.type_name, topic.reliable, topic.pub_depth,
+                         transient_local)
+
+
+#: called in the take thread for each message of a topic: ``tap(cdr_bytes, receive_ns)``
+Tap = Callable[[bytes, int], None]
 
 
 def _msg_class(type_name: str) -> Any:
@@ -185,7 +197,7 @@ class _Entry:
     """One recorded topic: its rcl subscription, channel and counters."""
 
     __slots__ = ('channel', 'handle', 'index', 'max_seq', 'min_seq', 'msg_class', 'name',
-                 'received', 'recorded', 'stamped', 'type_name')
+                 'received', 'recorded', 'stamped', 'tap', 'type_name')
 
     def __init__(self, index: int, name: str, type_name: str, msg_class: Any, handle: Any,
                  channel: int) -> None:
@@ -200,6 +212,7 @@ class _Entry:
         self.recorded = 0
         self.min_seq = 0
         self.max_seq = 0
+        self.tap: Tap | None = None
 
 
 class RecorderNode(Node):
@@ -208,6 +221,9 @@ class RecorderNode(Node):
     :param config: what to record and where.
     :param node_name: ROS node name.
     :param run_record: stored as the bag's run record (parameters, command line, ...).
+    :param taps: per topic, a :data:`Tap` called in the take thread with each message (the
+        runner's diagnostics, log relay and stream watch); it must be quick and must not
+        raise (an exception is counted in :attr:`tap_errors` and ignored).
     :param node_kwargs: passed to :class:`rclpy.node.Node` (``context``, ``namespace``,
         ``parameter_overrides``, ...).
     :raises BagError: if the bag cannot be created or a given type is not installed; this
@@ -215,9 +231,12 @@ class RecorderNode(Node):
     """
 
     def __init__(self, config: RecorderConfig, *, node_name: str = 'recorder',
-                 run_record: Mapping[str, object] | None = None, **node_kwargs: Any) -> None:
+                 run_record: Mapping[str, object] | None = None,
+                 taps: Mapping[str, Tap] | None = None, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         self.config = config
+        self._taps = {self.resolve_topic_name(k): v for k, v in (taps or {}).items()}
+        self.tap_errors = 0
         use_sim = bool(self.get_parameter('use_sim_time').value)
         self.clock_mode = ('sim' if use_sim else 'ros') if config.clock == 'auto' else \
             config.clock
@@ -258,7 +277,8 @@ class RecorderNode(Node):
                                     QosProfileSpec(depth=topic.pub_depth,
                                                    reliability='reliable' if topic.reliable
                                                    else 'best_effort'),
-                                    reliable=topic.reliable)
+                                    reliable=topic.reliable,
+                                    transient_local=topic.transient_local)
                 else:
                     self._pending[self.resolve_topic_name(topic.name)] = topic
             if self.clock_mode == 'sim' and self._clock_entry is None:
@@ -311,6 +331,7 @@ class RecorderNode(Node):
                                          qos.get_c_qos_profile())
         with self._lock:
             entry = _Entry(len(self._entries), resolved, full_type, msg_class, handle, channel)
+            entry.tap = self._taps.get(resolved)
             self._entries.append(entry)
             self._by_name[resolved] = entry
             if resolved == _CLOCK_TOPIC:
@@ -418,6 +439,7 @@ class RecorderNode(Node):
             cls = e.msg_class
             append = raw.append
             idx = e.index
+            tap = e.tap
             n = 0
             while True:
                 got = take(cls, True)
@@ -427,6 +449,11 @@ class RecorderNode(Node):
                 append((idx, data, info['received_timestamp'], info['source_timestamp'],
                         info['publication_sequence_number'] or 0))
                 n += 1
+                if tap is not None:
+                    try:
+                        tap(data, info['received_timestamp'] or time.time_ns())
+                    except Exception:  # a tap must never stop the recording
+                        self.tap_errors += 1
             e.received += n
         if not raw and not clock_first:
             return
@@ -512,6 +539,11 @@ class RecorderNode(Node):
         return self._sim_now_ns
 
     @property
+    def alive(self) -> bool:
+        """Both threads (take, write) are running."""
+        return self._rx.is_alive() and self._wr.is_alive()
+
+    @property
     def write_error(self) -> BagError | None:
         """The error that stopped recording (e.g. disk full), if any."""
         return self._write_error
@@ -524,8 +556,14 @@ class RecorderNode(Node):
             e.received, e.recorded, e.max_seq - e.min_seq + 1 if e.max_seq else 0)
             for e in entries}
 
-    def close(self) -> None:
-        """Stop taking, write what was received, close the bag. Idempotent."""
+    def close(self, final_records: Callable[[], Mapping[str, Mapping[str, str]]] | None = None
+              ) -> None:
+        """Stop taking, write what was received, close the bag. Idempotent.
+
+        :param final_records: called once everything received is written, before the bag is
+            finished: metadata records (name -> string map) to append, e.g. the run's verdict
+            as a last run record.
+        """
         if self._closed:
             return
         self._closed = True
@@ -547,6 +585,18 @@ class RecorderNode(Node):
         else:
             while self._queue:
                 self._write_batch(self._queue.popleft())
+        if final_records is not None:
+            try:
+                records = final_records()
+            except Exception as exc:  # the bag must close whatever the caller's bug
+                self.get_logger().error(f'final records failed: {type(exc).__name__}: {exc}')
+                records = {}
+            if self._write_error is None:
+                try:
+                    for name, data in records.items():
+                        self._writer.add_metadata(name, data)
+                except BagError as exc:
+                    self._fail(exc)
         self._writer.close()
         self._destroy_handles()
         counts = self.counters()

@@ -6,18 +6,35 @@ to stderr. Errors print one line naming what is wrong and exit with status 2.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import json
-import math
+import os
+import signal
 import sys
-import time
-from collections.abc import Callable, Sequence
-from typing import Any
 
-from . import __version__
-from .config import ConfigError, load_config, resolve
-from .params import RigParams
+
+def _interrupted_while_starting(_signum: int, _frame: object) -> None:
+    # Ctrl-C while the package imports (numpy, rclpy: up to a second): exit as an
+    # interrupted command does, without a traceback from the middle of an import.
+    sys.stderr.write('teleop-ndob: interrupted\n')
+    sys.stderr.flush()
+    os._exit(130)
+
+
+# Only as the command (console script or ``python -m``), never when imported by a program.
+_AS_COMMAND = __name__ == '__main__' or os.path.basename(sys.argv[0]) == 'teleop-ndob'
+if _AS_COMMAND:
+    signal.signal(signal.SIGINT, _interrupted_while_starting)
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from typing import Any  # noqa: E402
+
+from . import __version__  # noqa: E402
+from .config import ConfigError, load_config, resolve  # noqa: E402
+from .params import RigParams  # noqa: E402
 
 # Subcommands that live beside the code they drive: (module, function adding the parser).
 # Each module's adder registers a parser whose `func` is called with the parsed arguments.
@@ -218,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if _AS_COMMAND:  # imports done: Ctrl-C is a KeyboardInterrupt again
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         rc: int = args.func(args)
         return rc

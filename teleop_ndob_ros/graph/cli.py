@@ -94,4 +94,12 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             argv=argv if argv is not None else ['teleop-ndob', *sys.argv[1:]])
     except RunError as exc:
         raise CliError(str(exc)) from None
+    except KeyboardInterrupt:  # a second Ctrl-C while stopping: still one answer
+        eprint('teleop-ndob run: error: interrupted by SIGINT while stopping')
+        if args.json:
+            import json
+
+            print(json.dumps({'ok': False, 'interrupted': 'SIGINT',
+                              'error': 'interrupted by SIGINT while stopping'}))
+        return 130
     return print_result(result, json_out=args.json, table=format_metrics_table, eprint=eprint)

@@ -6,8 +6,9 @@ created atomically with ``O_EXCL``. A lease whose owner is dead is taken over. I
 from ``[first, last]`` (default 1-200; ROS allows 0-232 with the default port mapping).
 
 An explicit id (``run --domain-id N``) is leased the same way with :func:`acquire_id`: it is
-refused while another live process holds it, unless that process is this one or one of its
-ancestors (a test that leased the id and starts the run).
+refused while another live process holds it. A lease held by this process or one of its
+ancestors (a test that leased the id and starts the run) is taken over for the run and handed
+back by :func:`release_id`, so a second run started by the same parent is refused too.
 """
 
 from __future__ import annotations
@@ -63,11 +64,10 @@ def _command_of(pid: int) -> str:
     return ' '.join(a.decode(errors='replace') for a in raw.split(b'\0') if a)[:200] or '?'
 
 
-def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> bool:
-    """Lease one given domain id.
+def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> int:
+    """Lease one given domain id; give it back with :func:`release_id`.
 
-    :return: True if this call created the lease (release it with :func:`release`), False
-        if this process or one of its ancestors already holds it (nothing to release).
+    :return: the pid of the ancestor whose lease was taken over, 0 if the id was free.
     :raises DomainBusyError: if another live process holds it.
     """
     pid = os.getpid() if owner_pid is None else owner_pid
@@ -82,7 +82,8 @@ def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> bool:
                 holder = 0
             if holder and _alive(holder):
                 if holder in _ancestors(pid):
-                    return False
+                    _write_lease(path, pid)
+                    return holder
                 raise DomainBusyError(
                     f'domain {domain_id} is held by another run: pid {holder} '
                     f'({_command_of(holder)}); choose another --domain-id or omit it to '
@@ -92,8 +93,31 @@ def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> bool:
             continue
         with os.fdopen(fd, 'w') as f:
             f.write(str(pid))
-        return True
+        return 0
     raise DomainBusyError(f'domain {domain_id}: could not take its lease in {path}')
+
+
+def _write_lease(path: Path, pid: int) -> None:
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}')
+    tmp.write_text(str(pid))
+    os.replace(tmp, path)
+
+
+def release_id(domain_id: int, previous: int) -> None:
+    """Give back a lease from :func:`acquire_id`: to ``previous`` (the ancestor it was taken
+    from) if it is alive, else remove it. Nothing if another process holds it by now."""
+    path = _registry() / str(domain_id)
+    try:
+        holder = int(path.read_text().strip() or 0)
+    except (OSError, ValueError):
+        return
+    if holder != os.getpid():
+        return
+    if previous and _alive(previous):
+        _write_lease(path, previous)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
 
 
 def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None = None) -> int:

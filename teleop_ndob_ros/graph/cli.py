@@ -7,6 +7,7 @@ the same command as a plain script.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from typing import Any
 
@@ -102,4 +103,14 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             print(json.dumps({'ok': False, 'interrupted': 'SIGINT',
                               'error': 'interrupted by SIGINT while stopping'}))
         return 130
-    return print_result(result, json_out=args.json, table=format_metrics_table, eprint=eprint)
+    # The run is over: a Ctrl-C now would leave a JSON that disagrees with the exit status.
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        old = None
+    try:
+        return print_result(result, json_out=args.json, table=format_metrics_table,
+                            eprint=eprint)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)

@@ -5,7 +5,8 @@
 
 1. the resolved parameters go to a params file in a temporary directory;
 2. isolation: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` for the runner and every child,
-   and a private domain id leased from :mod:`teleop_ndob_ros.domains` unless one is given;
+   and a private domain id leased from :mod:`teleop_ndob_ros.domains` (an explicit one is
+   leased too, refused while another run holds it, and the domain probed for another rig);
 3. the nodes start, each in its own process (``python -m teleop_ndob_ros.nodes.<name>
    --ros-args --params-file F``, its own session so a terminal's Ctrl-C reaches only the
    runner, and ``PR_SET_PDEATHSIG`` so even a killed runner leaves no orphan), or all as
@@ -124,6 +125,8 @@ class RunResult:
     :param verdict: ok / degraded / failed with its findings (:mod:`.verdict`).
     :param strict: a degraded verdict fails the run (exit 3).
     :param slow_steps: lockstep: steps that waited longer than the step timeout.
+    :param traffic: per node, its ``published.<topic>`` / ``received.<topic>`` counts (last
+        diagnostics), and per topic under ``recorder`` the messages in the bag.
     """
 
     ok: bool
@@ -154,6 +157,7 @@ class RunResult:
     verdict: Verdict | None = None
     strict: bool = False
     slow_steps: int = 0
+    traffic: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
     def exit_code(self) -> int:
@@ -177,7 +181,8 @@ class RunResult:
         out.update({
             'ok': self.exit_code == EXIT_OK, 'error': self.error,
             'verdict': self.verdict.as_dict() if self.verdict is not None else None,
-            'strict': self.strict, 'slow_steps': self.slow_steps, 'failed_node': self.failed_node,
+            'strict': self.strict, 'slow_steps': self.slow_steps, 'traffic': self.traffic,
+            'failed_node': self.failed_node,
             'interrupted': self.interrupted, 'timing': self.timing,
             'single_process': self.single_process, 'slave': self.slave,
             'master': self.master, 'executor': self.executor, 'domain_id': self.domain_id,
@@ -426,7 +431,8 @@ def other_rig(node: Any, own: Sequence[str] = ()) -> str | None:
 
 # -- realtime figures ---------------------------------------------------------------------------
 def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
-                     diagnostics: dict[str, dict[str, str]] | None = None) -> dict[str, Any]:
+                     diagnostics: dict[str, dict[str, str]] | None = None,
+                     published: int | None = None) -> dict[str, Any]:
     """Timing of a realtime run from its bag (ROS wall clock timeline).
 
     * ``achieved_hz``: slave samples per second of wall time (slave_sim publishes one per
@@ -439,6 +445,10 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
       the time since the newest slave sample arrived (both as received by the recorder; the
       path runs through NDOB and TTC, each on its own timer);
     * ``nodes``: per node, the timing keys of its last ``diagnostics`` (its own timer's view).
+    * ``recorder_lost``: slave samples published (``published``, slave_sim's own count) but
+      not in the bag; when some were lost, ``achieved_hz`` counts the published ones and
+      ``missed_deadlines`` leaves the lost ones out, so a recorder stall does not pass for
+      a slow rig.
     """
     from ..bag.reader import BagReader
 
@@ -462,6 +472,11 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
         ks = (state.stamp_ns - state.stamp_ns[0]) // period_ns
         gaps = np.diff(ks) - 1
         missed = int(gaps[gaps > 0].sum())
+        lost = max(0, published - t.size) if published is not None else 0
+        if lost and span > 0:
+            out['achieved_hz'] = float((published - 1) / span)
+            missed = max(0, missed - lost)
+        out['recorder_lost'] = lost
         out['missed_deadlines'] = missed
         out['missed_pct'] = float(100.0 * missed / max(1, int(ks[-1])))
     else:
@@ -751,12 +766,12 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     from ..domains import DomainBusyError, acquire, acquire_id
 
     probe_domain = domain_id is not None
+    previous_holder = -1  # -1: an automatic lease
     if domain_id is None:
         domain_id = acquire()
-        leased = True
     else:
         try:
-            leased = acquire_id(domain_id)
+            previous_holder = acquire_id(domain_id)
         except DomainBusyError as exc:
             raise RunError(f'--domain-id {domain_id}: {exc}') from None
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -792,10 +807,12 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     finally:
         progress.end_line()
         shutil.rmtree(tmp, ignore_errors=True)
-        if leased:
-            from ..domains import release
+        from ..domains import release, release_id
 
+        if previous_holder < 0:
             release(domain_id)
+        else:
+            release_id(domain_id, previous_holder)
     return result
 
 
@@ -837,7 +854,9 @@ def _analyse(result: RunResult, bag: Path, rig: RigParams, t_from_s: float | Non
         result.metrics_error = f'{type(exc).__name__}: {exc}'
     if result.timing == 'realtime':
         try:
-            result.realtime = realtime_figures(bag, rig)
+            sim = result.traffic.get('slave_sim', {})
+            result.realtime = realtime_figures(
+                bag, rig, published=sim.get('published.' + topics.SLAVE_STATE.name))
             if result.metrics is not None:
                 result.realtime['tracking_rms_rad'] = result.metrics.get('tracking_rms_rad')
             result.realtime['cpu_pct_per_node'] = dict(result.cpu_pct)
@@ -1029,6 +1048,12 @@ def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: Diag
         state_timeout_s=rig.ttc.state_timeout_s,
         interrupted=result.interrupted is not None)
     result.verdict = verdict = judge(facts, thresholds)
+    for node, vals in facts.diagnostics.items():
+        counts = {k: int(x) for k, x in vals.items()
+                  if k.startswith(('published.', 'received.')) and x.isdigit()}
+        if counts:
+            result.traffic[node] = counts
+    result.traffic['recorder'] = {k.lstrip('/'): n for k, n in facts.recorded.items()}
     if result.ok and verdict.status == FAILED:
         result.ok = False
         first = next(f for f in verdict.findings if f.severity == FAILED)

@@ -66,9 +66,15 @@ class Run:
                 return m
 
     def finish(self, timeout_s: float = RUN_BOUND_S) -> tuple[int, str, str]:
+        # not communicate(): it would read stderr too, racing the reader thread
+        timer = threading.Timer(timeout_s, self.proc.kill)
+        timer.start()
         try:
-            out, _ = self.proc.communicate(timeout=timeout_s)
+            assert self.proc.stdout is not None
+            out = self.proc.stdout.read()
+            self.proc.wait()
         finally:
+            timer.cancel()
             if self.proc.poll() is None:
                 self.proc.kill()
                 self.proc.wait()
@@ -187,16 +193,17 @@ def test_hostile_input_degrades_the_run_reaches_stderr_and_the_bag(tmp_path: Pat
     assert rc == 3 and res['ok'] is False, err
     v = res['verdict']
     assert v['status'] == 'degraded', v
-    assert any('joint' in reason for n in ('ndob', 'ttc') for reason in v['rejections'].get(n, {})
-               ), v['rejections']
-    assert re.search(r'run: \[(ttc|ndob)\] WARN: dropped a message on slave/joint_states', err), err
+    reasons = [r for n in ('ndob', 'ttc') for r in v['rejections'].get(n, {})]
+    assert any(r.startswith('slave/joint_states.') for r in reasons), v['rejections']
+    assert re.search(r'run: \[(ttc|ndob)\] WARN: dropped a message on slave/joint_states',
+                     err), err
     assert re.search(r'run: degraded: (ttc|ndob) rejected \d+ of \d+ messages on '
                      r'slave/joint_states', err), err
     rec = _run_record(bag)
     assert rec['verdict'] == 'degraded' and 'slave/joint_states' in rec['rejections']
     # the warnings are in the bag: /rosout, with the node's name
-    from rclpy.serialization import deserialize_message
     from rcl_interfaces.msg import Log
+    from rclpy.serialization import deserialize_message
 
     with BagReader(bag) as r:
         logs = [deserialize_message(m.data, Log) for m in r.messages(['/rosout'])]

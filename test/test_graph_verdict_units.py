@@ -121,20 +121,30 @@ def test_a_run_error_is_the_first_finding() -> None:
 
 
 def test_slave_stream_that_stopped_is_named_with_its_time() -> None:
-    w = StreamWatch()
     go = 100 * NS
+    w = StreamWatch()
+    w.start_ns = go
+    w(b'', go - NS)  # before the go signal: not watched (a late start is not a stop)
     for k in range(100):  # 1 s at 100 Hz, then silence until the end at 5 s
         w(b'', go + k * NS // 100)
     v = judge(_facts(slave_watch=w, go_ns=go, end_ns=go + 5 * NS, state_timeout_s=0.1))
     f = [x for x in v.findings if x.cause == 'slave_stopped']
-    assert f and 'stopped at t = 0.990 s for 4.010 s' in f[0].message, v.findings
-    # a gap shorter than the timeout is not a stop
-    v = judge(_facts(slave_watch=w, go_ns=go, end_ns=go + NS, state_timeout_s=0.1))
-    assert not [x for x in v.findings if x.cause == 'slave_stopped']
+    assert f and 'stopped at t = 0.990 s and did not come back (4.010 s' in f[0].message, \
+        v.findings
+    # it came back: a pause of 0.5 s is degraded, one of 2 s failed
+    for pause_s, status in ((0.5, DEGRADED), (2.0, FAILED)):
+        w2 = StreamWatch()
+        w2.start_ns = go
+        for t in (0.0, 0.01, 0.02, 0.02 + pause_s, 0.03 + pause_s):
+            w2(b'', go + int(t * NS))
+        v = judge(_facts(slave_watch=w2, go_ns=go, end_ns=go + int((0.04 + pause_s) * NS)))
+        assert v.status == status, v.findings
+        assert f'stopped at t = 0.020 s for {pause_s:.3f} s' in v.findings[0].message
 
 
 @pytest.mark.parametrize('kw', [{'max_reject_share': -0.1}, {'min_samples_share': float('nan')},
-                                {'degraded_reject_share': 0.5, 'max_reject_share': 0.2}])
+                                {'degraded_reject_share': 0.5, 'max_reject_share': 0.2},
+                                {'max_stream_gap_s': float('inf')}])
 def test_thresholds_are_checked(kw: dict[str, float]) -> None:
     with pytest.raises(ThresholdError, match='--'):
         Thresholds(**kw)

@@ -60,6 +60,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--min-samples-share', type=float, default=_TH.min_samples_share,
                    metavar='F', help='failed when fewer than this share of the planned '
                    f'commands were published (default {_TH.min_samples_share:g})')
+    p.add_argument('--max-stream-gap', type=float, default=_TH.max_stream_gap_s, metavar='S',
+                   help='realtime: failed when the slave stream pauses longer than this; '
+                   f"shorter pauses beyond the TTC's state_timeout_s are degraded "
+                   f'(default {_TH.max_stream_gap_s:g} s)')
 
 
 def add_parsers(sub: Any) -> None:
@@ -80,7 +84,8 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     try:
         thresholds = Thresholds(max_reject_share=args.max_reject_share,
                                 degraded_reject_share=args.degraded_reject_share,
-                                min_samples_share=args.min_samples_share)
+                                min_samples_share=args.min_samples_share,
+                                max_stream_gap_s=args.max_stream_gap)
     except ThresholdError as exc:
         raise CliError(str(exc)) from None
     try:

@@ -98,12 +98,16 @@ class CoordinatorNode(Node):
         reader queue.
     :param gate_estimate: lockstep without the observer in the loop: a step also waits for
         ``ndob``'s estimate (False when no ndob runs).
+    :param abort_if: lockstep: checked every :data:`LAG_CHECK_EVERY` steps; when true the
+        run stops there (the recorder's first write error). In one process the executor
+        may not return to the runner while the chain keeps it busy, so the check is here.
     :param node_kwargs: passed to ``rclpy.node.Node`` (``context``, ``namespace``).
     """
 
     def __init__(self, rig: RigParams, *, node_name: str = 'coordinator',
                  recorded: Callable[[], int] | None = None, max_lag: int = MAX_LAG_STEPS,
-                 gate_estimate: bool = True, **node_kwargs: Any) -> None:
+                 gate_estimate: bool = True, abort_if: Callable[[], bool] | None = None,
+                 **node_kwargs: Any) -> None:
         super().__init__(node_name, start_parameter_services=False, **node_kwargs)
         c = rig.common
         self.lockstep = c.timing == 'lockstep'
@@ -135,6 +139,7 @@ class CoordinatorNode(Node):
                 _counting_qos(topics.DISTURBANCE_ESTIMATE), raw=True)
         self._timer: Any = None
         self._recorded = recorded
+        self._abort_if = abort_if
         self._max_lag = max_lag
         self.paused_s = 0.0   # wall time spent waiting for the recorder
         self._paused_at: float | None = None
@@ -207,7 +212,8 @@ class CoordinatorNode(Node):
         complete = self.commands >= self.k + 1 and (
             self.estimate_sub is None or self.estimates >= min(self.k + 2, self.N + 1))
         if self.lockstep and not self.done and complete and not self.paused:
-            if self.k >= self.N:
+            if self.k >= self.N or (self._abort_if is not None
+                                    and self.k % LAG_CHECK_EVERY == 0 and self._abort_if()):
                 self.stop()
             elif (self._resume is not None and self.k % LAG_CHECK_EVERY == 0
                   and self._behind()):

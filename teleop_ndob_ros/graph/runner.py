@@ -576,8 +576,7 @@ class LogRelay:
             lvl = {30: 'WARN', 40: 'ERROR', 50: 'FATAL'}.get(level, str(level))
             more = f' ({held} more held back)' if held else ''
             first = text.splitlines()[0] if text else ''
-            self.progress.end_line()
-            print(f'run: [{name}] {lvl}: {first}{more}', file=self.stream, flush=True)
+            self.progress.line(f'run: [{name}] {lvl}: {first}{more}', self.stream)
             self.relayed += 1
 
 
@@ -648,12 +647,19 @@ class Progress:
         self._dirty = False
         #: a slow step, shown at the end of the progress line
         self.note = ''
+        # the log relay writes from the recorder's thread: one line at a time
+        self._lock = threading.Lock()
+
+    def line(self, text: str, stream: Any = None) -> None:
+        """Print one whole line (any thread), after ending a ``\\r`` progress line."""
+        with self._lock:
+            self._end_line()
+            print(text, file=stream or self.stream, flush=True)
 
     def say(self, text: str) -> None:
         if not self.enabled:
             return
-        self.end_line()
-        print(f'run: {text}', file=self.stream, flush=True)
+        self.line(f'run: {text}')
 
     def update(self, now: float, coord: CoordinatorNode, steps: int) -> None:
         if not self.enabled or now < self._next or coord.started_at is None:
@@ -668,12 +674,17 @@ class Progress:
         line = (f'sim {sim:8.3f} / {coord.duration_s:g} s   {sim / wall if wall > 0 else 0:5.2f}x '
                 f'real time   {rate:8,.0f} steps/s' + (f'   {self.note}' if self.note else ''))
         if self.tty:
-            print(f'\rrun: {line}', end='', file=self.stream, flush=True)
-            self._dirty = True
+            with self._lock:
+                print(f'\rrun: {line}', end='', file=self.stream, flush=True)
+                self._dirty = True
         else:
-            print(f'run: {line}', file=self.stream, flush=True)
+            self.line(f'run: {line}')
 
     def end_line(self) -> None:
+        with self._lock:
+            self._end_line()
+
+    def _end_line(self) -> None:
         if self._dirty:
             print(file=self.stream, flush=True)
             self._dirty = False
@@ -909,7 +920,8 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
             return c.received if c is not None else 0
 
         coord = CoordinatorNode(rig, context=ctx, recorded=recorded,
-                                gate_estimate='ndob' in nodes)
+                                gate_estimate='ndob' in nodes,
+                                abort_if=lambda: recorder.write_error is not None)
         ex.add_node(coord)
         if master_bag is not None:
             from ..analysis.replay import make_master_replay
@@ -958,6 +970,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
         cpu0['runner'] = _own_cpu_s()
         if replay is not None and not lockstep:
             replay.start()
+        slave_watch.start_ns = time.time_ns()
         coord.start()
         go_ns.append(time.time_ns())
         if on_started is not None:
@@ -1224,6 +1237,10 @@ def _step(ex: Any, coord: CoordinatorNode, recorder: Any, procs: Sequence[NodePr
         if on_poll is not None:
             on_poll(coord)
         progress.update(now, coord, coord.commands)
+    if recorder.write_error is not None:
+        result.error = (f'recording failed at sim t = {coord.sim_elapsed_s():.3f} s: '
+                        f'{recorder.write_error}')
+        return
     result.ok = True
 
 

@@ -6,13 +6,15 @@ watchdog trips). :func:`judge` turns what the run knows at its end into a :class
 
 * **failed** (exit 1): the run itself failed (a dead node, a stalled step, a write error:
   :attr:`RunFacts.error`); no command was ever published; the slave stream stopped for
-  longer than the TTC's ``state_timeout_s``; a node rejected more than
+  longer than the TTC's ``state_timeout_s`` and did not come back before the end, or paused
+  for longer than :attr:`Thresholds.max_stream_gap_s`; a node rejected more than
   :attr:`Thresholds.max_reject_share` of the messages of one input topic; the run ended with
   fewer than :attr:`Thresholds.min_samples_share` of its planned commands; the recorder holds
   fewer messages of a topic than its publisher says it published.
 * **degraded** (exit 0, or 3 with ``--strict``): a node rejected more than
   :attr:`Thresholds.degraded_reject_share` of an input; a watchdog tripped; a callback
-  raised.
+  raised; the slave stream paused for longer than ``state_timeout_s`` (the TTC stopped
+  commanding) and came back.
 
 The facts come from each node's last ``diagnostics`` status (``published.<topic>``,
 ``received.<topic>``, ``rejected.<topic>.<reason>``, ``watchdog_trips``, ``exceptions.*``,
@@ -48,13 +50,20 @@ class Thresholds:
         one input (0: any rejection).
     :param min_samples_share: failed when the run published fewer than this share of its
         planned commands (``duration_s * rate_hz``).
+    :param max_stream_gap_s: realtime: failed when the slave stream paused longer than this
+        (s); a shorter pause beyond the TTC's ``state_timeout_s`` is degraded, so that a
+        busy machine's hiccup is reported without failing the run.
     """
 
     max_reject_share: float = 0.1
     degraded_reject_share: float = 0.0
     min_samples_share: float = 0.5
+    max_stream_gap_s: float = 1.0
 
     def __post_init__(self) -> None:
+        g = self.max_stream_gap_s
+        if not (isinstance(g, int | float) and math.isfinite(g) and g > 0):
+            raise ThresholdError(f'--max-stream-gap {g}: expected a positive number of s')
         for name in ('max_reject_share', 'degraded_reject_share', 'min_samples_share'):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and 0.0 <= v <= 1.0):
@@ -136,9 +145,12 @@ class StreamWatch:
     Called once per message (in the recorder's take thread): keep it this small.
     """
 
-    __slots__ = ('count', 'first_ns', 'gap_from_ns', 'last_ns', 'max_gap_ns')
+    __slots__ = ('count', 'first_ns', 'gap_from_ns', 'last_ns', 'max_gap_ns', 'start_ns')
 
     def __init__(self) -> None:
+        #: messages received before this (the go signal) are not watched: a late start is
+        #: not a stop; set by the runner at go
+        self.start_ns: int | None = None
         self.count = 0
         self.first_ns: int | None = None
         self.last_ns: int | None = None
@@ -146,6 +158,8 @@ class StreamWatch:
         self.gap_from_ns: int | None = None
 
     def __call__(self, _data: bytes, recv_ns: int) -> None:
+        if self.start_ns is None or recv_ns < self.start_ns:
+            return
         last = self.last_ns
         if last is None:
             self.first_ns = recv_ns
@@ -155,13 +169,15 @@ class StreamWatch:
         self.last_ns = recv_ns
         self.count += 1
 
-    def longest_gap(self, end_ns: int | None = None) -> tuple[int, int | None]:
-        """``(gap_ns, from_ns)`` of the longest silence, counting one from the last message
-        to ``end_ns`` (the end of the run) if given."""
-        gap, start = self.max_gap_ns, self.gap_from_ns
-        if end_ns is not None and self.last_ns is not None and end_ns - self.last_ns > gap:
-            gap, start = end_ns - self.last_ns, self.last_ns
-        return gap, start
+    def longest_gap(self) -> tuple[int, int | None]:
+        """``(gap_ns, from_ns)`` of the longest silence between two messages."""
+        return self.max_gap_ns, self.gap_from_ns
+
+    def trailing_gap(self, end_ns: int) -> tuple[int, int | None]:
+        """``(gap_ns, from_ns)`` from the last message to ``end_ns`` (the end of the run)."""
+        if self.last_ns is None:
+            return 0, None
+        return max(0, end_ns - self.last_ns), self.last_ns
 
 
 @dataclass
@@ -264,15 +280,36 @@ def judge(facts: RunFacts, thresholds: Thresholds | None = None) -> Verdict:
             'recorder'))
     if (facts.timing == 'realtime' and facts.slave_watch is not None
             and facts.state_topic not in v.recorder_loss and facts.go_ns is not None):
-        gap_ns, from_ns = facts.slave_watch.longest_gap(facts.end_ns)
-        if from_ns is not None and gap_ns > facts.state_timeout_s * _NS:
+        _judge_stream(facts, th, failed, degraded)
+    v.findings = failed + degraded
+    return v
+
+
+def _judge_stream(facts: RunFacts, th: Thresholds, failed: list[Finding],
+                  degraded: list[Finding]) -> None:
+    w = facts.slave_watch
+    assert w is not None and facts.go_ns is not None
+    limit_ns = facts.state_timeout_s * _NS
+    why = f"longer than the TTC's state_timeout_s = {facts.state_timeout_s:g} s"
+    if facts.end_ns is not None:
+        gap, start = w.trailing_gap(facts.end_ns)
+        if start is not None and gap > limit_ns:
             failed.append(Finding(
                 FAILED, 'slave_stopped',
                 f'the slave stream {facts.state_topic} stopped at t = '
-                f'{(from_ns - facts.go_ns) / _NS:.3f} s for {gap_ns / _NS:.3f} s (longer '
-                f"than the TTC's state_timeout_s = {facts.state_timeout_s:g} s)"))
-    v.findings = failed + degraded
-    return v
+                f'{(start - facts.go_ns) / _NS:.3f} s and did not come back ({gap / _NS:.3f} s '
+                f'to the end of the run, {why})'))
+            return
+    gap, start = w.longest_gap()
+    if start is None or gap <= limit_ns:
+        return
+    text = (f'the slave stream {facts.state_topic} stopped at t = '
+            f'{(start - facts.go_ns) / _NS:.3f} s for {gap / _NS:.3f} s ({why}')
+    if gap > th.max_stream_gap_s * _NS:
+        failed.append(Finding(FAILED, 'slave_stopped',
+                              text + f'; more than {th.max_stream_gap_s:g} s)'))
+    else:
+        degraded.append(Finding(DEGRADED, 'slave_paused', text + ')'))
 
 
 def _judge_rejections(node: str, vals: Mapping[str, str], rej: Mapping[str, int],

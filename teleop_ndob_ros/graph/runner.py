@@ -85,7 +85,7 @@ STALL_CHECK_S = 1.0
 #: node warnings relayed to stderr: at most LOG_BURST lines per node per LOG_WINDOW_S.
 LOG_BURST, LOG_WINDOW_S = 5, 5.0
 #: an explicit --domain-id: look this long for another rig before starting (s).
-PROBE_S = 1.5
+PROBE_S = 2.5
 #: lockstep: wait at most this long after the last command for the recorder's last samples.
 DRAIN_TIMEOUT_S = 5.0
 EXECUTORS = ('events', 'single_threaded')
@@ -425,8 +425,14 @@ def other_rig(node: Any, own: Sequence[str] = ()) -> str | None:
     ours = 1 if 'coordinator' in mine else 0
     if len(pubs) > ours:
         others = sorted(set(pubs) - {'coordinator'}) or ['coordinator']
-        return f'another /clock publisher (node {", ".join(others)})'
+        shown = [UNNAMED if n == _UNKNOWN_NODE else n for n in others]
+        return f'another /clock publisher (node {", ".join(shown)})'
     return None
+
+
+#: what rmw reports for an endpoint whose participant's node names are not yet discovered
+_UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+UNNAMED = 'not yet named'
 
 
 # -- realtime figures ---------------------------------------------------------------------------
@@ -809,7 +815,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
                  allow_restart=allow_restart, on_started=on_started, on_poll=on_poll,
                  recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError),
                  thresholds=thresholds, probe_domain=probe_domain, sigs=sigs)
-            if bag.exists() and sigs.received is None:
+            if bag.exists() and sigs.received is None and result.wall_s > 0:
                 _analyse(result, bag, rig, t_from_s)
             if sigs.received is not None and result.interrupted is None:
                 result.interrupted = signal.Signals(sigs.received).name
@@ -1079,17 +1085,20 @@ def _probe_domain(ex: Any, coord: CoordinatorNode, result: RunResult, sigs: _Sig
     """An explicit domain id: look for another rig for :data:`PROBE_S` before any node
     starts (discovery takes 0.4-2.5 s); False (and the error set) if there is one."""
     deadline = time.monotonic() + PROBE_S
+    found: str | None = None
     while time.monotonic() < deadline:
         ex.spin_once(timeout_sec=POLL_S)
         if sigs.received is not None:
             result.interrupted = signal.Signals(sigs.received).name
             result.error = f'interrupted by {result.interrupted} before the graph was up'
             return False
-        other = other_rig(coord, ['coordinator', 'recorder'])
-        if other is not None:
-            result.error = (f'refusing to start: domain {result.domain_id} already has a rig: '
-                            f'{other}')
-            return False
+        found = other_rig(coord, ['coordinator', 'recorder'])
+        if found is not None and UNNAMED not in found:
+            break  # else wait for its name, until the deadline
+    if found is not None:
+        result.error = (f'refusing to start: domain {result.domain_id} has another rig: '
+                        f'{found}')
+        return False
     return True
 
 

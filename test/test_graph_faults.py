@@ -157,16 +157,19 @@ def test_killed_node_ends_the_run_naming_it(timing: str, node: str, tmp_path: Pa
           f'run exited after {t_exit - t_kill:.2f} s')
 
 
-def test_lockstep_node_that_stops_answering_times_out_naming_it(tmp_path: Path,
-                                                                domain_id: int) -> None:
+def test_lockstep_node_that_is_stopped_fails_the_step_naming_it(tmp_path: Path,
+                                                                 domain_id: int) -> None:
+    # A slow step is not fatal (issue 12.3); a stopped node (SIGSTOP, /proc state T) is.
     run = RunCommand('--duration', '60', '--step-timeout', '1', '--record',
                      str(tmp_path / 'bag'), domain_id=domain_id)
     run.wait_running(0.5)
-    os.kill(run.pids['master_sim'], signal.SIGSTOP)
+    pid = run.pids['master_sim']
+    os.kill(pid, signal.SIGSTOP)
     rc, _, err = run.finish(EXIT_BOUND_S + 1.0)
     assert rc == 1, err
-    assert re.search(r'error: lockstep step \d+ .* timed out after 1 s: master_sim did not '
-                     r'publish master/joint_accelerations', err), err
+    assert re.search(rf'error: lockstep step \d+ .* stalled for [\d.]+ s: node master_sim '
+                     rf'\(pid {pid}\) is stopped \(/proc state T.*waiting for master_sim '
+                     r'\(master/joint_accelerations', err), err
     _assert_no_orphans(run.pids)
     _assert_bag_readable(tmp_path / 'bag')
 

@@ -44,7 +44,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -406,23 +406,24 @@ class GraphCheck:
         return out
 
 
-def other_rig(node: Any, own: Sequence[str] = ()) -> str | None:
+def other_rig(node: Any, expected: Mapping[str, int]) -> str | None:
     """Another rig on this domain, as one phrase naming it, or None.
 
-    A rig is another ``/clock`` publisher, or another coordinator, recorder or rig node:
-    ``own`` lists the names of this run's nodes (each may appear once).
+    A rig is another ``/clock`` publisher, or more nodes named ``coordinator``, ``recorder``
+    or after one of this run's rig nodes than ``expected`` (name -> how many are this run's
+    own so far). A node of another name (an external driver, even one named ``slave_sim``
+    when this run has none) is not a rig.
 
     :param node: any node of this run (for the graph queries).
     """
     names = [n for n, _ns in node.get_node_names_and_namespaces()]
-    mine = set(own)
-    for name in ('coordinator', 'recorder', *NODE_NAMES):
+    for name, mine in expected.items():
         n = names.count(name)
-        if n > (1 if name in mine else 0):
+        if n > mine:
             return f'another node named {name} (a second rig, {n} on the graph)'
     clock = node.resolve_topic_name(topics.CLOCK.name)
     pubs = [i.node_name for i in node.get_publishers_info_by_topic(clock)]
-    ours = 1 if 'coordinator' in mine else 0
+    ours = expected.get('coordinator', 0)
     if len(pubs) > ours:
         others = sorted(set(pubs) - {'coordinator'}) or ['coordinator']
         shown = [UNNAMED if n == _UNKNOWN_NODE else n for n in others]
@@ -934,7 +935,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
 
             replay = make_master_replay(master_bag, timing=rig.common.timing, context=ctx)
             ex.add_node(replay)
-        if probe_domain and not _probe_domain(ex, coord, result, sigs):
+        if probe_domain and not _probe_domain(ex, coord, result, sigs, nodes):
             return
         if result.single_process:
             relay.skip.update(nodes)
@@ -964,7 +965,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                                         nodes=nodes),
                            local_nodes=[coord, recorder, *in_process.values(),
                                         *([replay] if replay else [])])
-        own = ['coordinator', 'recorder', *nodes]
+        own = {'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 1)}
         if not _wait_graph(ex, check, procs, in_process, sigs, result, graph_timeout_s,
                            allow_restart, own):
             return
@@ -1081,7 +1082,8 @@ def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: Diag
                                    if f.severity == FAILED and f.node), None)
 
 
-def _probe_domain(ex: Any, coord: CoordinatorNode, result: RunResult, sigs: _Signals) -> bool:
+def _probe_domain(ex: Any, coord: CoordinatorNode, result: RunResult, sigs: _Signals,
+                  nodes: Sequence[str]) -> bool:
     """An explicit domain id: look for another rig for :data:`PROBE_S` before any node
     starts (discovery takes 0.4-2.5 s); False (and the error set) if there is one."""
     deadline = time.monotonic() + PROBE_S
@@ -1092,7 +1094,7 @@ def _probe_domain(ex: Any, coord: CoordinatorNode, result: RunResult, sigs: _Sig
             result.interrupted = signal.Signals(sigs.received).name
             result.error = f'interrupted by {result.interrupted} before the graph was up'
             return False
-        found = other_rig(coord, ['coordinator', 'recorder'])
+        found = other_rig(coord, {'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 0)})
         if found is not None and UNNAMED not in found:
             break  # else wait for its name, until the deadline
     if found is not None:
@@ -1139,7 +1141,7 @@ def _check_nodes(procs: Sequence[NodeProcess], in_process: dict[str, Any], resul
 
 def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
                 in_process: dict[str, Any], sigs: _Signals, result: RunResult,
-                timeout_s: float, allow_restart: bool, own: Sequence[str]) -> bool:
+                timeout_s: float, allow_restart: bool, own: Mapping[str, int]) -> bool:
     deadline = time.monotonic() + timeout_s
     next_check = 0.0
     complete_since: float | None = None

@@ -903,6 +903,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
     if not lockstep:
         taps[topics.SLAVE_STATE.name] = slave_watch
     go_ns: list[int] = []
+    at_end: dict[str, dict[str, str]] = {}  # the nodes' statuses when stepping ended
     procs: list[NodeProcess] = []
     in_process: dict[str, Any] = {}
     ctx = Context()
@@ -987,6 +988,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
               step_timeout_s, allow_restart, on_poll, check)
         coord.stop()
         go_ns.append(time.time_ns())
+        at_end.update(diag_tap.latest)
         t_end = time.monotonic()
         started = coord.started_at if coord.started_at is not None else t_end
         result.wall_s = (coord.finished_at or t_end) - started
@@ -1027,7 +1029,8 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                     result.error = f'recording failed: {recorder.write_error}'
                 if not go_ns:  # never started stepping: nothing to judge
                     return {}
-                _judge(result, rig, thresholds, diag_tap, recorder, slave_watch, go_ns)
+                _judge(result, rig, thresholds, diag_tap, recorder, slave_watch, go_ns,
+                       at_end)
                 assert result.verdict is not None
                 return {RUN_RECORD_NAME: {**_strings(record),
                                           **result.verdict.as_record()}}
@@ -1053,20 +1056,27 @@ def _strings(record: dict[str, Any]) -> dict[str, str]:
 
 
 def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: DiagnosticsTap,
-           recorder: Any, watch: StreamWatch, go_ns: list[int]) -> None:
+           recorder: Any, watch: StreamWatch, go_ns: list[int],
+           at_end: dict[str, dict[str, str]]) -> None:
     """The verdict (:mod:`.verdict`) of the run, into ``result``."""
     c = rig.common
     lockstep = c.timing == 'lockstep'
     period_ns = round(1e9 / c.rate_hz)
-    n = int(round(c.duration_s * 1e9 / period_ns))
+    planned = int(round(c.duration_s * 1e9 / period_ns)) + (1 if lockstep else 0)
+    ticks = diag.latest.get('ttc', {}).get('ticks', '')
+    if not lockstep and ticks.isdigit():
+        # Realtime: what the TTC's timer could command. Periods a busy machine missed are a
+        # rate problem, reported by the realtime figures (missed deadlines), not a short run.
+        planned = min(planned, int(ticks))
     facts = RunFacts(
-        timing=c.timing, planned_commands=n + 1 if lockstep else n,
+        timing=c.timing, planned_commands=planned,
         diagnostics=dict(diag.latest),
         recorded={k: v.recorded for k, v in recorder.counters().items()},
         error=result.error, slave_watch=watch, go_ns=go_ns[0],
         end_ns=go_ns[1] if len(go_ns) > 1 else None,
         state_timeout_s=rig.ttc.state_timeout_s,
-        interrupted=result.interrupted is not None)
+        interrupted=result.interrupted is not None,
+        watchdog_diagnostics=at_end if at_end else None)
     result.verdict = verdict = judge(facts, thresholds)
     for node, vals in facts.diagnostics.items():
         counts = {k: int(x) for k, x in vals.items()

@@ -185,7 +185,8 @@ class RunFacts:
     """What :func:`judge` looks at.
 
     :param timing: ``lockstep`` or ``realtime``.
-    :param planned_commands: commands a complete run publishes.
+    :param planned_commands: commands a complete run publishes (realtime: at most the TTC's
+        ticks, so that periods a busy machine missed do not count).
     :param diagnostics: per node, the values of its last ``diagnostics`` status.
     :param recorded: per absolute topic name, messages in the bag.
     :param error: why the run itself failed (None if it completed).
@@ -195,6 +196,9 @@ class RunFacts:
     :param slave_watch: receive times of the slave state (realtime), with ``go_ns`` and
         ``end_ns`` on the same clock.
     :param state_timeout_s: the TTC's ``state_timeout_s``.
+    :param watchdog_diagnostics: the statuses to count watchdog trips from: those of the end
+        of stepping, since stopping the nodes one by one can trip slave_sim's watchdog
+        after the run (default: ``diagnostics``).
     """
 
     timing: str
@@ -210,6 +214,7 @@ class RunFacts:
     end_ns: int | None = None
     state_timeout_s: float = 0.1
     interrupted: bool = False
+    watchdog_diagnostics: Mapping[str, Mapping[str, str]] | None = None
 
 
 def _int(v: str | None) -> int:
@@ -243,7 +248,9 @@ def judge(facts: RunFacts, thresholds: Thresholds | None = None) -> Verdict:
         if rej:
             v.rejections[node] = rej
             _judge_rejections(node, vals, rej, th, failed, degraded)
-        trips = _int(vals.get('watchdog_trips'))
+        wd = (facts.watchdog_diagnostics if facts.watchdog_diagnostics is not None
+              else facts.diagnostics).get(node, {})
+        trips = _int(wd.get('watchdog_trips'))
         if trips:
             v.watchdog_trips[node] = trips
             degraded.append(Finding(DEGRADED, 'watchdog', f'{node}: the watchdog tripped '

@@ -589,16 +589,24 @@ class LogRelay:
 
 # -- the run --------------------------------------------------------------------------------
 class _Signals:
-    """SIGINT/SIGTERM set a flag the run loop reads (main thread only)."""
+    """SIGINT/SIGTERM set a flag the run loop reads (main thread only).
+
+    Nested uses share the outermost one (``run_graph`` holds it from the first node to the
+    last metric; ``_run`` enters it again)."""
+
+    _active: _Signals | None = None
 
     def __init__(self) -> None:
         self.received: int | None = None
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> _Signals:
+        if _Signals._active is not None:
+            return _Signals._active
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._handle)
+            _Signals._active = self
         return self
 
     def _handle(self, signum: int, _frame: FrameType | None) -> None:
@@ -608,6 +616,9 @@ class _Signals:
         self.received = signum
 
     def __exit__(self, *_exc: object) -> None:
+        if _Signals._active is not self:
+            return  # an inner use of the outer instance
+        _Signals._active = None
         for sig, old in self._old.items():
             signal.signal(sig, old)
 
@@ -815,7 +826,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
                  step_timeout_s=step_timeout_s, graph_timeout_s=graph_timeout_s,
                  allow_restart=allow_restart, on_started=on_started, on_poll=on_poll,
                  recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError),
-                 thresholds=thresholds, probe_domain=probe_domain, sigs=sigs)
+                 thresholds=thresholds, probe_domain=probe_domain)
             if bag.exists() and sigs.received is None and result.wall_s > 0:
                 _analyse(result, bag, rig, t_from_s)
             if sigs.received is not None and result.interrupted is None:
@@ -887,7 +898,7 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
          record: dict[str, str], step_timeout_s: float, graph_timeout_s: float,
          allow_restart: bool, on_started: Callable[[dict[str, Any]], None] | None,
          on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...],
-         thresholds: Thresholds, probe_domain: bool, sigs: _Signals) -> None:
+         thresholds: Thresholds, probe_domain: bool) -> None:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
@@ -914,138 +925,139 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
     recorder: Any = None
     replay: Any = None
     cpu0: dict[str, float] = {}
-    try:
-        recorder = RecorderNode(
-            RecorderConfig(out_dir=str(bag), topics=(
-                *graph_topics(), recorded_topic(topics.ROSOUT, transient_local=True)),
-                overwrite=overwrite, clock='sim' if lockstep else 'ros'),
-            run_record=record, taps=taps, context=ctx)
-        ex.add_node(recorder)
-        cmd_topic = '/' + topics.SLAVE_COMMAND.name
+    with _Signals() as sigs:
+        try:
+            recorder = RecorderNode(
+                RecorderConfig(out_dir=str(bag), topics=(
+                    *graph_topics(), recorded_topic(topics.ROSOUT, transient_local=True)),
+                    overwrite=overwrite, clock='sim' if lockstep else 'ros'),
+                run_record=record, taps=taps, context=ctx)
+            ex.add_node(recorder)
+            cmd_topic = '/' + topics.SLAVE_COMMAND.name
 
-        def recorded() -> int:
-            c = recorder.counters().get(cmd_topic)
-            return c.received if c is not None else 0
+            def recorded() -> int:
+                c = recorder.counters().get(cmd_topic)
+                return c.received if c is not None else 0
 
-        coord = CoordinatorNode(rig, context=ctx, recorded=recorded,
-                                gate_estimate='ndob' in nodes,
-                                abort_if=lambda: recorder.write_error is not None)
-        ex.add_node(coord)
-        if master_bag is not None:
-            from ..analysis.replay import make_master_replay
+            coord = CoordinatorNode(rig, context=ctx, recorded=recorded,
+                                    gate_estimate='ndob' in nodes,
+                                    abort_if=lambda: recorder.write_error is not None)
+            ex.add_node(coord)
+            if master_bag is not None:
+                from ..analysis.replay import make_master_replay
 
-            replay = make_master_replay(master_bag, timing=rig.common.timing, context=ctx)
-            ex.add_node(replay)
-        if probe_domain and not _probe_domain(ex, coord, result, sigs, nodes):
-            return
-        if result.single_process:
-            relay.skip.update(nodes)
-            for name in nodes:
-                node = _node_class(name)(
-                    context=ctx, cli_args=['--ros-args', '--params-file', str(params_file)])
-                in_process[name] = node
-                ex.add_node(node)
-                result.node_exit_codes[name] = None
-        else:
-            env = child_env(result.domain_id, tmp / 'logs')
-            (tmp / 'logs').mkdir(exist_ok=True)
-            for name in nodes:
-                p = NodeProcess(name, node_command(name, params_file), env,
-                                tmp / f'{name}.log')
-                procs.append(p)
-                result.node_pids[name] = p.pid
-        where = 'in this process' if result.single_process else 'in their own processes'
-        progress.say(f'{len(nodes)} nodes {where}, '
-                     f'domain {result.domain_id}, {rig.common.timing}, '
-                     f'{rig.common.duration_s:g} s at {rig.common.rate_hz:g} Hz')
-        for p in procs:
-            progress.say(f'{p.name}: pid {p.pid}')
-        progress.say(f'params file {params_file}')
-        check = GraphCheck(coord, recorder,
-                           requirements(rig, slave=result.slave, master=result.master,
-                                        nodes=nodes),
-                           local_nodes=[coord, recorder, *in_process.values(),
-                                        *([replay] if replay else [])])
-        own = {'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 1)}
-        if not _wait_graph(ex, check, procs, in_process, sigs, result, graph_timeout_s,
-                           allow_restart, own):
-            return
-        progress.say('graph complete; ' + ('stepping' if lockstep else 'go'))
-        for p in procs:
-            c = p.cpu_s()
-            if c is not None:
-                cpu0[p.name] = c
-        cpu0['runner'] = _own_cpu_s()
-        if replay is not None and not lockstep:
-            replay.start()
-        slave_watch.start_ns = time.time_ns()
-        coord.start()
-        go_ns.append(time.time_ns())
-        if on_started is not None:
-            on_started({'domain_id': result.domain_id, 'params_file': str(params_file),
-                        'pids': dict(result.node_pids)})
-        _step(ex, coord, recorder, procs, in_process, sigs, result, progress,
-              step_timeout_s, allow_restart, on_poll, check)
-        coord.stop()
-        go_ns.append(time.time_ns())
-        at_end.update(diag_tap.latest)
-        t_end = time.monotonic()
-        started = coord.started_at if coord.started_at is not None else t_end
-        result.wall_s = (coord.finished_at or t_end) - started
-        result.sim_s = coord.sim_elapsed_s()
-        result.steps = coord.commands
-        result.recorder_wait_s = coord.paused_s
-        if result.wall_s > 0:
-            result.steps_per_s = result.steps / result.wall_s
-            result.real_time_factor = result.sim_s / result.wall_s
-        for p in procs:
-            c = p.cpu_s()
-            if c is not None and p.name in cpu0 and result.wall_s > 0:
-                result.cpu_pct[p.name] = 100.0 * (c - cpu0[p.name]) / result.wall_s
-        if result.wall_s > 0:
-            result.cpu_pct['runner'] = 100.0 * (_own_cpu_s() - cpu0['runner']) / result.wall_s
-        if lockstep and result.ok:
-            _drain(ex, coord, recorder, result)
-    except BagError as exc:
-        result.ok = False
-        result.error = f'recording failed: {exc}'
-    finally:
-        progress.end_line()
-        stop_processes(procs)
-        for p in procs:
-            result.node_exit_codes[p.name] = p.poll()
-        for node in list(in_process.values()) + [replay]:
-            if node is not None:
+                replay = make_master_replay(master_bag, timing=rig.common.timing, context=ctx)
+                ex.add_node(replay)
+            if probe_domain and not _probe_domain(ex, coord, result, sigs, nodes):
+                return
+            if result.single_process:
+                relay.skip.update(nodes)
+                for name in nodes:
+                    node = _node_class(name)(
+                        context=ctx, cli_args=['--ros-args', '--params-file', str(params_file)])
+                    in_process[name] = node
+                    ex.add_node(node)
+                    result.node_exit_codes[name] = None
+            else:
+                env = child_env(result.domain_id, tmp / 'logs')
+                (tmp / 'logs').mkdir(exist_ok=True)
+                for name in nodes:
+                    p = NodeProcess(name, node_command(name, params_file), env,
+                                    tmp / f'{name}.log')
+                    procs.append(p)
+                    result.node_pids[name] = p.pid
+            where = 'in this process' if result.single_process else 'in their own processes'
+            progress.say(f'{len(nodes)} nodes {where}, '
+                         f'domain {result.domain_id}, {rig.common.timing}, '
+                         f'{rig.common.duration_s:g} s at {rig.common.rate_hz:g} Hz')
+            for p in procs:
+                progress.say(f'{p.name}: pid {p.pid}')
+            progress.say(f'params file {params_file}')
+            check = GraphCheck(coord, recorder,
+                               requirements(rig, slave=result.slave, master=result.master,
+                                            nodes=nodes),
+                               local_nodes=[coord, recorder, *in_process.values(),
+                                            *([replay] if replay else [])])
+            own = {'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 1)}
+            if not _wait_graph(ex, check, procs, in_process, sigs, result, graph_timeout_s,
+                               allow_restart, own):
+                return
+            progress.say('graph complete; ' + ('stepping' if lockstep else 'go'))
+            for p in procs:
+                c = p.cpu_s()
+                if c is not None:
+                    cpu0[p.name] = c
+            cpu0['runner'] = _own_cpu_s()
+            if replay is not None and not lockstep:
+                replay.start()
+            slave_watch.start_ns = time.time_ns()
+            coord.start()
+            go_ns.append(time.time_ns())
+            if on_started is not None:
+                on_started({'domain_id': result.domain_id, 'params_file': str(params_file),
+                            'pids': dict(result.node_pids)})
+            _step(ex, coord, recorder, procs, in_process, sigs, result, progress,
+                  step_timeout_s, allow_restart, on_poll, check)
+            coord.stop()
+            go_ns.append(time.time_ns())
+            at_end.update(diag_tap.latest)
+            t_end = time.monotonic()
+            started = coord.started_at if coord.started_at is not None else t_end
+            result.wall_s = (coord.finished_at or t_end) - started
+            result.sim_s = coord.sim_elapsed_s()
+            result.steps = coord.commands
+            result.recorder_wait_s = coord.paused_s
+            if result.wall_s > 0:
+                result.steps_per_s = result.steps / result.wall_s
+                result.real_time_factor = result.sim_s / result.wall_s
+            for p in procs:
+                c = p.cpu_s()
+                if c is not None and p.name in cpu0 and result.wall_s > 0:
+                    result.cpu_pct[p.name] = 100.0 * (c - cpu0[p.name]) / result.wall_s
+            if result.wall_s > 0:
+                result.cpu_pct['runner'] = 100.0 * (_own_cpu_s() - cpu0['runner']) / result.wall_s
+            if lockstep and result.ok:
+                _drain(ex, coord, recorder, result)
+        except BagError as exc:
+            result.ok = False
+            result.error = f'recording failed: {exc}'
+        finally:
+            progress.end_line()
+            stop_processes(procs)
+            for p in procs:
+                result.node_exit_codes[p.name] = p.poll()
+            for node in list(in_process.values()) + [replay]:
+                if node is not None:
+                    with contextlib.suppress(Exception):
+                        ex.remove_node(node)
+                        node.destroy_node()
+            if recorder is not None:
                 with contextlib.suppress(Exception):
-                    ex.remove_node(node)
-                    node.destroy_node()
-        if recorder is not None:
-            with contextlib.suppress(Exception):
-                ex.remove_node(recorder)
+                    ex.remove_node(recorder)
 
-            def final_records() -> dict[str, dict[str, str]]:
+                def final_records() -> dict[str, dict[str, str]]:
+                    if recorder.write_error is not None and result.error is None:
+                        result.ok = False
+                        result.error = f'recording failed: {recorder.write_error}'
+                    if not go_ns:  # never started stepping: nothing to judge
+                        return {}
+                    _judge(result, rig, thresholds, diag_tap, recorder, slave_watch, go_ns,
+                           at_end)
+                    assert result.verdict is not None
+                    return {RUN_RECORD_NAME: {**_strings(record),
+                                              **result.verdict.as_record()}}
+                recorder.close(final_records)  # the bag: complete and valid
+                recorder.destroy_node()
                 if recorder.write_error is not None and result.error is None:
                     result.ok = False
                     result.error = f'recording failed: {recorder.write_error}'
-                if not go_ns:  # never started stepping: nothing to judge
-                    return {}
-                _judge(result, rig, thresholds, diag_tap, recorder, slave_watch, go_ns,
-                       at_end)
-                assert result.verdict is not None
-                return {RUN_RECORD_NAME: {**_strings(record),
-                                          **result.verdict.as_record()}}
-            recorder.close(final_records)  # the bag: complete and valid
-            recorder.destroy_node()
-            if recorder.write_error is not None and result.error is None:
-                result.ok = False
-                result.error = f'recording failed: {recorder.write_error}'
-        if coord is not None:
+            if coord is not None:
+                with contextlib.suppress(Exception):
+                    ex.remove_node(coord)
+                    coord.destroy_node()
             with contextlib.suppress(Exception):
-                ex.remove_node(coord)
-                coord.destroy_node()
-        with contextlib.suppress(Exception):
-            ex.shutdown()
-        rclpy.try_shutdown(context=ctx)
+                ex.shutdown()
+            rclpy.try_shutdown(context=ctx)
 
 
 def _strings(record: dict[str, Any]) -> dict[str, str]:

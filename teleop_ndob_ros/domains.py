@@ -16,11 +16,16 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 FIRST_ID = 1
 LAST_ID = 200
+#: a released id rests this long before :func:`acquire` hands it out again (s): a process
+#: killed on it (SIGKILL, no clean DDS exit) stays on its graph until its DDS participant
+#: lease expires (Fast DDS: 20 s), and a new run there would take it for another rig.
+REST_S = 30.0
 
 
 def _registry() -> Path:
@@ -113,6 +118,7 @@ def release_id(domain_id: int, previous: int) -> None:
         return
     if holder != os.getpid():
         return
+    _mark_released(domain_id)
     if previous and _alive(previous):
         _write_lease(path, previous)
     else:
@@ -130,8 +136,10 @@ def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None
     # Start at a pid-dependent offset so concurrent callers rarely contend for one id.
     span = last - first + 1
     start = pid % span
-    for i in range(span):
-        did = first + (start + i) % span
+    now = time.time()
+    order = [first + (start + i) % span for i in range(span)]
+    resting = [d for d in order if _resting(reg, d, now)]
+    for did in [d for d in order if d not in resting] + resting:
         path = reg / str(did)
         for _ in range(2):
             try:
@@ -152,10 +160,24 @@ def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None
     raise RuntimeError(f'no free ROS domain id in [{first}, {last}]: all leased in {reg}')
 
 
+def _resting(reg: Path, domain_id: int, now: float) -> bool:
+    try:
+        return now - (reg / f'{domain_id}.released').stat().st_mtime < REST_S
+    except OSError:
+        return False
+
+
+def _mark_released(domain_id: int) -> None:
+    with contextlib.suppress(OSError):
+        (_registry() / f'{domain_id}.released').touch()
+
+
 def release(domain_id: int) -> None:
-    """Give a lease back (no error if it is already gone)."""
+    """Give a lease back (no error if it is already gone); the id then rests
+    :data:`REST_S` before :func:`acquire` prefers it again."""
     with contextlib.suppress(FileNotFoundError):
         (_registry() / str(domain_id)).unlink()
+    _mark_released(domain_id)
 
 
 @contextlib.contextmanager

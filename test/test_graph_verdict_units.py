@@ -271,3 +271,22 @@ def test_sigint_while_importing_gives_no_traceback(stage: str) -> None:
         p.wait()
     assert p.returncode == 130, err
     assert 'Traceback' not in err, err
+
+
+def test_a_released_domain_rests_before_it_is_leased_again(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    """A killed run's DDS participants linger on its domain until their lease expires: the
+    next automatic lease takes another id, so the next run does not see them as a rig."""
+    from teleop_ndob_ros.domains import acquire, release
+
+    monkeypatch.setenv('TELEOP_NDOB_DOMAIN_DIR', str(tmp_path))
+    first = acquire(first=1, last=3)
+    release(first)
+    second = acquire(first=1, last=3)
+    assert second != first
+    release(second)
+    third = acquire(first=1, last=3)
+    assert third not in (first, second)
+    release(third)
+    assert acquire(first=1, last=3) in (1, 2, 3)  # all resting: one is handed out anyway

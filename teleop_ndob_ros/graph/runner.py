@@ -354,6 +354,10 @@ class GraphCheck:
         # matched with every subscription on the graph (the writer side decides delivery).
         self.local_pubs = [p for n in local_nodes for p in n.publishers
                            if p.topic_name not in _UNCHECKED_TOPICS]
+        #: nodes in other processes whose publishers' matches must be reported
+        #: (``matched.<topic>`` in their diagnostics), and the reports (node -> values)
+        self.remote: list[str] = []
+        self.reports: Mapping[str, Mapping[str, str]] = {}
 
     def _names(self, kind: str, topic: str) -> list[str]:
         infos = (self.coord.get_publishers_info_by_topic(topic) if kind == 'pub'
@@ -394,6 +398,22 @@ class GraphCheck:
             if got < want:
                 out.append(f'a {p.topic_name} publisher in this process is matched with {got} '
                            f'of {want} subscriptions')
+        # Publishers in the nodes' processes: their own report of their matches (lockstep
+        # nodes report before stepping, realtime ones from the start).
+        for name in self.remote:
+            vals = self.reports.get(name)
+            if vals is None:
+                out.append(f'{name} has not reported its matched endpoints yet')
+                continue
+            for key, value in vals.items():
+                if not key.startswith('matched.'):
+                    continue
+                topic = self.coord.resolve_topic_name(key[len('matched.'):])
+                want = len(self._names('sub', topic))
+                got = int(value) if value.isdigit() else 0
+                if got < want:
+                    out.append(f"{name}'s {topic} publisher is matched with {got} of {want} "
+                               'subscriptions')
         for e in getattr(self.recorder, '_entries', ()):  # TODO(bag): a public API
             handle = getattr(e, 'handle', None)
             if handle is None or e.name in _UNCHECKED_TOPICS:
@@ -978,6 +998,8 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                                             nodes=nodes),
                                local_nodes=[coord, recorder, *in_process.values(),
                                             *([replay] if replay else [])])
+            check.remote = [p.name for p in procs]
+            check.reports = diag_tap.latest
             own = {'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 1)}
             if not _wait_graph(ex, check, procs, in_process, sigs, result, graph_timeout_s,
                                allow_restart, own):
@@ -1167,10 +1189,10 @@ def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
     deadline = time.monotonic() + timeout_s
     next_check = 0.0
     complete_since: float | None = None
-    # Between two other processes the runner cannot see whether a pair is matched, only that
-    # both endpoints are announced; DDS matches them from the same announcements within
-    # milliseconds, and this margin (multi-process only) covers that.
-    settle_s = GRAPH_SETTLE_S if procs or result.slave == 'external' else 0.0
+    # Between two other processes the runner sees a pair's match in the publisher's own
+    # report (GraphCheck.remote); only an external driver's publishers, which report
+    # nothing, get a margin instead.
+    settle_s = GRAPH_SETTLE_S if result.slave == 'external' else 0.0
     while True:
         ex.spin_once(timeout_sec=POLL_S)
         now = time.monotonic()

@@ -65,6 +65,9 @@ WARN_THROTTLE_S = 1.0
 MAX_TIME_BASE_SHIFT_NS = 1_000_000_000
 #: realtime diagnostics period (s).
 DIAGNOSTICS_PERIOD_S = 0.5
+#: lockstep, before the first /clock: diagnostics this often (s), so the runner can see
+#: that every publisher of the node is matched (``matched.<topic>``) before stepping.
+READY_PERIOD_S = 0.25
 _NS = 1_000_000_000
 
 _SCALAR_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
@@ -237,6 +240,11 @@ class RigNode(Node):
                                                pub_qos(topics.DIAGNOSTICS))
         self._diag_every_k = max(1, int(round(1e9 / self.period_ns)))
         self._diag_timer = None
+        self._ready_timer: Any = None
+        if self.lockstep:
+            self._ready_timer = self.create_timer(
+                READY_PERIOD_S, self.guarded('diagnostics', self._on_ready_timer),
+                clock=self._steady)
         if not self.lockstep:
             self._diag_timer = self.create_timer(
                 DIAGNOSTICS_PERIOD_S, self.guarded('diagnostics', self.publish_diagnostics),
@@ -257,6 +265,7 @@ class RigNode(Node):
         if counters is not None and topic != topics.DIAGNOSTICS.name:
             key = f'published.{topic}'
             counters[key] = 0
+            self.__dict__.setdefault('_matched_pubs', {})[topic] = pub
             publish = pub.publish
 
             def counted(msg: Any) -> None:
@@ -365,7 +374,7 @@ class RigNode(Node):
             return
         self.fatal_error = message
         self.get_logger().fatal(f'stopping: {message}')
-        for tm in (self._timer, self._diag_timer):
+        for tm in (self._timer, self._diag_timer, self._ready_timer):
             if tm is not None:
                 tm.cancel()
         with contextlib.suppress(Exception):  # the context may be going down
@@ -379,6 +388,12 @@ class RigNode(Node):
             raise DivergenceError(f'{self.get_name()}: {self.fatal_error}')
 
     # -- triggering ----------------------------------------------------------------------
+    def _on_ready_timer(self) -> None:
+        if self.clock_k is not None:
+            self._ready_timer.cancel()  # stepping: the per-second diagnostics take over
+            return
+        self.publish_diagnostics()
+
     def _on_clock(self, data: bytes) -> None:
         stamp = clock_ns_from_cdr(data)
         if self.lockstep:
@@ -495,6 +510,8 @@ class RigNode(Node):
         values['sim_time_s'] = f'{self.sim_now_ns / 1e9:.6f}'
         values.update(self.diagnostic_values())
         values.update({k: str(v) for k, v in sorted(self.counters.items())})
+        for topic, pub in self.__dict__.get('_matched_pubs', {}).items():
+            values[f'matched.{topic}'] = str(pub.get_subscription_count())
         values.update({k: str(v) for k, v in sorted(self.rejected.items())})
         if final:
             values['final'] = 'true'

@@ -538,9 +538,11 @@ class RigNode(Node):
         with contextlib.suppress(Exception):  # shutting down: best effort
             if self.context.ok():
                 self.publish_diagnostics(final=True)
-                if self._diag_pub.get_subscription_count() > 0:
-                    # let a recorder receive it before the writer goes away
-                    self._diag_pub.wait_for_all_acked(Duration(seconds=0.5))
+                # Let a recorder receive what was sent before the writers go away, so the
+                # bag holds every message the final published.<topic> counts.
+                for pub in (*self.__dict__.get('_matched_pubs', {}).values(), self._diag_pub):
+                    if pub.get_subscription_count() > 0:
+                        pub.wait_for_all_acked(Duration(seconds=0.5))
         super().destroy_node()
 
 

@@ -290,3 +290,24 @@ def test_a_released_domain_rests_before_it_is_leased_again(tmp_path: Path,
     assert third not in (first, second)
     release(third)
     assert acquire(first=1, last=3) in (1, 2, 3)  # all resting: one is handed out anyway
+
+
+def test_diagnostics_of_a_restarted_node_add_up() -> None:
+    """``--allow-restart``: the new process counts from 0; the run's counts go on."""
+    pytest.importorskip('rclpy')
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+
+    from teleop_ndob_ros.graph.runner import DiagnosticsTap
+
+    def status(**vals: str) -> bytes:
+        st = DiagnosticStatus(name='ttc', values=[KeyValue(key=k.replace('_', '.', 1), value=v)
+                                                  for k, v in vals.items()])
+        return serialize_message(DiagnosticArray(status=[st]))
+
+    tap = DiagnosticsTap()
+    tap(status(published_cmd='2000', matched_cmd='1', period_p99_us='12.5'), 0)
+    tap(status(published_cmd='10', matched_cmd='0', period_p99_us='9.0'), 0)  # restarted
+    tap(status(published_cmd='30', matched_cmd='1', period_p99_us='9.5'), 0)
+    assert tap.latest['ttc'] == {'published.cmd': '2030', 'matched.cmd': '1',
+                                 'period.p99_us': '9.5'}

@@ -544,20 +544,38 @@ def last_diagnostics(reader: Any) -> dict[str, dict[str, str]]:
 
 # -- what the recorder's take thread tells the runner -------------------------------------------
 class DiagnosticsTap:
-    """The values of each node's latest ``diagnostics`` status (a recorder tap)."""
+    """The values of each node's latest ``diagnostics`` status (a recorder tap).
+
+    A node restarted mid-run (``--allow-restart``) counts from 0 again: a count that goes
+    down is added to what the node's earlier life counted, so the counts are the run's.
+    """
 
     def __init__(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
         self._type = DiagnosticArray
         self.latest: dict[str, dict[str, str]] = {}
+        self._raw: dict[str, dict[str, int]] = {}
+        self._base: dict[str, dict[str, int]] = {}
 
     def __call__(self, data: bytes, _recv_ns: int) -> None:
         from rclpy.serialization import deserialize_message
 
         arr = deserialize_message(data, self._type)
         for st in arr.status:
-            self.latest[st.name] = {kv.key: kv.value for kv in st.values}
+            vals = {kv.key: kv.value for kv in st.values}
+            raw = self._raw.setdefault(st.name, {})
+            base = self._base.setdefault(st.name, {})
+            for key, value in vals.items():
+                if not value.isdigit() or key.startswith('matched.'):
+                    continue
+                n = int(value)
+                if n < raw.get(key, 0):  # a new process of the same node
+                    base[key] = base.get(key, 0) + raw[key]
+                raw[key] = n
+                if key in base:
+                    vals[key] = str(n + base[key])
+            self.latest[st.name] = vals
 
 
 class LogRelay:

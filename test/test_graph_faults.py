@@ -221,9 +221,11 @@ def test_realtime_node_restarted_by_hand_recovers(node: str, tmp_path: Path,
     data['slave_sim']['ros__parameters']['watchdog_damping_Nms_per_rad'] = list(DAMPING)
     config.write_text(yaml.safe_dump(data, sort_keys=False))
     bag = tmp_path / 'bag'
+    # A restarted node rejects its inputs as stamp_future until its first realtime /clock
+    # (10 Hz): expected here, so rejections do not fail this run's verdict.
     run = RunCommand('--config', str(config), '--timing', 'realtime', '--duration', '8',
                      '--t-from', '1', '--allow-restart', '--record', str(bag),
-                     domain_id=domain_id)
+                     '--max-reject-share', '1', domain_id=domain_id)
     run.wait_running(1.5)
     t_kill_wall = time.time_ns()
     t_kill = time.monotonic()

@@ -6,20 +6,36 @@ to stderr. Errors print one line naming what is wrong and exit with status 2.
 
 from __future__ import annotations
 
-import argparse
-import importlib
-import json
 import os
+import signal
 import sys
-import time
-import warnings
-from collections.abc import Callable, Sequence
-from typing import Any, NoReturn
 
-from . import __version__
-from . import argtypes as at
-from .config import ConfigError, load_config, resolve
-from .params import CommonParams, RigParams, flat_fields
+
+def _interrupted_while_starting(_signum: int, _frame: object) -> None:
+    # Ctrl-C while the package imports (numpy, rclpy: up to a second): exit as an
+    # interrupted command does, without a traceback from the middle of an import.
+    sys.stderr.write('teleop-ndob: interrupted\n')
+    sys.stderr.flush()
+    os._exit(130)
+
+
+# Only as the command (console script or ``python -m``), never when imported by a program.
+_AS_COMMAND = __name__ == '__main__' or os.path.basename(sys.argv[0]) == 'teleop-ndob'
+if _AS_COMMAND:
+    signal.signal(signal.SIGINT, _interrupted_while_starting)
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from typing import Any, NoReturn  # noqa: E402
+
+from . import __version__  # noqa: E402
+from . import argtypes as at  # noqa: E402
+from .config import ConfigError, load_config, resolve  # noqa: E402
+from .params import CommonParams, RigParams, flat_fields  # noqa: E402
 
 # Subcommands that live beside the code they drive: (module, function adding the parser).
 # Each module's adder registers a parser whose `func` is called with the parsed arguments.
@@ -297,6 +313,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if sys.stdout is sys.__stdout__ and sys.stdout is not None:
         sys.stdout = _QuietPipe(sys.stdout)  # type: ignore[assignment]
+    if _AS_COMMAND:  # imports done: Ctrl-C is a KeyboardInterrupt again
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warnings(args.command)

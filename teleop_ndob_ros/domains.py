@@ -4,6 +4,11 @@ DDS discovery sees every participant on the host in the same domain. Each run (a
 takes a domain id from this registry: a lease file ``<dir>/<id>`` holding the owner's pid,
 created atomically with ``O_EXCL``. A lease whose owner is dead is taken over. Ids are drawn
 from ``[first, last]`` (default 1-200; ROS allows 0-232 with the default port mapping).
+
+An explicit id (``run --domain-id N``) is leased the same way with :func:`acquire_id`: it is
+refused while another live process holds it. A lease held by this process or one of its
+ancestors (a test that leased the id and starts the run) is taken over for the run and handed
+back by :func:`release_id`, so a second run started by the same parent is refused too.
 """
 
 from __future__ import annotations
@@ -11,11 +16,16 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 FIRST_ID = 1
 LAST_ID = 200
+#: a released id rests this long before :func:`acquire` hands it out again (s): a process
+#: killed on it (SIGKILL, no clean DDS exit) stays on its graph until its DDS participant
+#: lease expires (Fast DDS: 20 s), and a new run there would take it for another rig.
+REST_S = 30.0
 
 
 def _registry() -> Path:
@@ -35,6 +45,87 @@ def _alive(pid: int) -> bool:
     return True
 
 
+class DomainBusyError(RuntimeError):
+    """An explicit domain id is leased by another live run; names its pid and command."""
+
+
+def _ancestors(pid: int) -> set[int]:
+    out = set()
+    while pid > 1 and pid not in out:
+        out.add(pid)
+        try:
+            stat = Path(f'/proc/{pid}/stat').read_text()
+            pid = int(stat.rsplit(')', 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            break
+    return out
+
+
+def _command_of(pid: int) -> str:
+    try:
+        raw = Path(f'/proc/{pid}/cmdline').read_bytes()
+    except OSError:
+        return '?'
+    return ' '.join(a.decode(errors='replace') for a in raw.split(b'\0') if a)[:200] or '?'
+
+
+def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> int:
+    """Lease one given domain id; give it back with :func:`release_id`.
+
+    :return: the pid of the ancestor whose lease was taken over, 0 if the id was free.
+    :raises DomainBusyError: if another live process holds it.
+    """
+    pid = os.getpid() if owner_pid is None else owner_pid
+    path = _registry() / str(domain_id)
+    for _ in range(3):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                holder = int(path.read_text().strip() or 0)
+            except (OSError, ValueError):
+                holder = 0
+            if holder and _alive(holder):
+                if holder in _ancestors(pid):
+                    _write_lease(path, pid)
+                    return holder
+                raise DomainBusyError(
+                    f'domain {domain_id} is held by another run: pid {holder} '
+                    f'({_command_of(holder)}); choose another --domain-id or omit it to '
+                    'lease a free one') from None
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()  # stale lease: its owner is gone
+            continue
+        with os.fdopen(fd, 'w') as f:
+            f.write(str(pid))
+        return 0
+    raise DomainBusyError(f'domain {domain_id}: could not take its lease in {path}')
+
+
+def _write_lease(path: Path, pid: int) -> None:
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}')
+    tmp.write_text(str(pid))
+    os.replace(tmp, path)
+
+
+def release_id(domain_id: int, previous: int) -> None:
+    """Give back a lease from :func:`acquire_id`: to ``previous`` (the ancestor it was taken
+    from) if it is alive, else remove it. Nothing if another process holds it by now."""
+    path = _registry() / str(domain_id)
+    try:
+        holder = int(path.read_text().strip() or 0)
+    except (OSError, ValueError):
+        return
+    if holder != os.getpid():
+        return
+    _mark_released(domain_id)
+    if previous and _alive(previous):
+        _write_lease(path, previous)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
 def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None = None) -> int:
     """Lease a free domain id; release it with :func:`release` (or let the owner die).
 
@@ -45,8 +136,10 @@ def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None
     # Start at a pid-dependent offset so concurrent callers rarely contend for one id.
     span = last - first + 1
     start = pid % span
-    for i in range(span):
-        did = first + (start + i) % span
+    now = time.time()
+    order = [first + (start + i) % span for i in range(span)]
+    resting = [d for d in order if _resting(reg, d, now)]
+    for did in [d for d in order if d not in resting] + resting:
         path = reg / str(did)
         for _ in range(2):
             try:
@@ -67,10 +160,24 @@ def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None
     raise RuntimeError(f'no free ROS domain id in [{first}, {last}]: all leased in {reg}')
 
 
+def _resting(reg: Path, domain_id: int, now: float) -> bool:
+    try:
+        return now - (reg / f'{domain_id}.released').stat().st_mtime < REST_S
+    except OSError:
+        return False
+
+
+def _mark_released(domain_id: int) -> None:
+    with contextlib.suppress(OSError):
+        (_registry() / f'{domain_id}.released').touch()
+
+
 def release(domain_id: int) -> None:
-    """Give a lease back (no error if it is already gone)."""
+    """Give a lease back (no error if it is already gone); the id then rests
+    :data:`REST_S` before :func:`acquire` prefers it again."""
     with contextlib.suppress(FileNotFoundError):
         (_registry() / str(domain_id)).unlink()
+    _mark_released(domain_id)
 
 
 @contextlib.contextmanager

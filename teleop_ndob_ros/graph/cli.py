@@ -7,12 +7,17 @@ the same command as a plain script.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from typing import Any
 
 from .. import argtypes as at
 from ..params import TIMING_MODES
 from .runner import EXECUTORS, GRAPH_TIMEOUT_S, SLAVES, STEP_TIMEOUT_S
+from .verdict import Thresholds
+
+_TH = Thresholds()
+_SHARE = at.finite_float(0.0, 1.0)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,8 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--record', metavar='DIR', help='keep the rosbag2 MCAP bag of the run')
     p.add_argument('--overwrite', action='store_true', help='replace an existing --record DIR')
     p.add_argument('--step-timeout', type=at.timeout_s, default=STEP_TIMEOUT_S, metavar='S',
-                   help=f'lockstep: a step waiting longer is an error naming the node '
-                   f'(default {STEP_TIMEOUT_S:g} s)')
+                   help=f'lockstep: a step waiting longer is reported as slow; the run fails '
+                   f'only if a node is dead or stopped (default {STEP_TIMEOUT_S:g} s)')
     p.add_argument('--graph-timeout', type=at.timeout_s, default=GRAPH_TIMEOUT_S, metavar='S',
                    help=f'wait this long for every node to be up and matched '
                    f'(default {GRAPH_TIMEOUT_S:g} s)')
@@ -52,6 +57,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='accept commands, master states and estimates from publishers '
                    'outside the rig (untagged; see docs/security.md)')
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    p.add_argument('--strict', action='store_true',
+                   help='a degraded verdict (rejections, watchdog trips) exits 3')
+    p.add_argument('--max-reject-share', type=_SHARE, default=_TH.max_reject_share,
+                   metavar='F', help='failed when a node rejects more than this share of '
+                   f'one input (default {_TH.max_reject_share:g})')
+    p.add_argument('--degraded-reject-share', type=_SHARE,
+                   default=_TH.degraded_reject_share, metavar='F',
+                   help='degraded when a node rejects more than this share of one input '
+                   f'(default {_TH.degraded_reject_share:g}: any rejection)')
+    p.add_argument('--min-samples-share', type=_SHARE, default=_TH.min_samples_share,
+                   metavar='F', help='failed when fewer than this share of the planned '
+                   f'commands were published (default {_TH.min_samples_share:g})')
+    p.add_argument('--max-stream-gap', type=at.timeout_s, default=_TH.max_stream_gap_s,
+                   metavar='S',
+                   help='realtime: failed when the slave stream pauses longer than this; '
+                   f"shorter pauses beyond the TTC's state_timeout_s are degraded "
+                   f'(default {_TH.max_stream_gap_s:g} s)')
 
 
 def add_parsers(sub: Any) -> None:
@@ -65,6 +87,7 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     from ..cli import CliError, eprint, format_metrics_table, rig_from_args
     from ..nodes.auth import security_refusal
     from .runner import RunError, print_result, run_graph
+    from .verdict import ThresholdError
 
     refusal = security_refusal()
     if refusal is not None:
@@ -72,6 +95,13 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise CliError(f'--domain-id {args.domain_id}: expected 0 to 232')
     rig = rig_from_args(args)  # every config error before any node starts
+    try:
+        thresholds = Thresholds(max_reject_share=args.max_reject_share,
+                                degraded_reject_share=args.degraded_reject_share,
+                                min_samples_share=args.min_samples_share,
+                                max_stream_gap_s=args.max_stream_gap)
+    except ThresholdError as exc:
+        raise CliError(str(exc)) from None
     try:
         result = run_graph(
             rig, scenario=args.scenario, timing=args.timing,
@@ -81,7 +111,26 @@ def cmd_run(args: argparse.Namespace, argv: list[str] | None = None) -> int:
             graph_timeout_s=args.graph_timeout, allow_restart=args.allow_restart,
             t_from_s=args.t_from, quiet=args.quiet, home=args.home,
             allow_external_commanders=args.allow_external_commanders,
+            thresholds=thresholds, strict=args.strict,
             argv=argv if argv is not None else ['teleop-ndob', *sys.argv[1:]])
     except RunError as exc:
         raise CliError(str(exc)) from None
-    return print_result(result, json_out=args.json, table=format_metrics_table, eprint=eprint)
+    except KeyboardInterrupt:  # a second Ctrl-C while stopping: still one answer
+        eprint('teleop-ndob run: error: interrupted by SIGINT while stopping')
+        if args.json:
+            import json
+
+            print(json.dumps({'ok': False, 'interrupted': 'SIGINT',
+                              'error': 'interrupted by SIGINT while stopping'}))
+        return 130
+    # The run is over: a Ctrl-C now would leave a JSON that disagrees with the exit status.
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        old = None
+    try:
+        return print_result(result, json_out=args.json, table=format_metrics_table,
+                            eprint=eprint)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)

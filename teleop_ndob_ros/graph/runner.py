@@ -5,7 +5,8 @@
 
 1. the resolved parameters go to a params file in a temporary directory;
 2. isolation: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` for the runner and every child,
-   and a private domain id leased from :mod:`teleop_ndob_ros.domains` unless one is given;
+   and a private domain id leased from :mod:`teleop_ndob_ros.domains` (an explicit one is
+   leased too, refused while another run holds it, and the domain probed for another rig);
 3. the nodes start, each in its own process (``python -m teleop_ndob_ros.nodes.<name>
    --ros-args --params-file F``, its own session so a terminal's Ctrl-C reaches only the
    runner, and ``PR_SET_PDEATHSIG`` so even a killed runner leaves no orphan), or all as
@@ -33,6 +34,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import errno
+import math
 import os
 import shutil
 import signal
@@ -41,7 +44,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
@@ -50,9 +53,20 @@ from typing import Any
 import numpy as np
 
 from .. import __version__, topics
+from ..bag.writer import RUN_RECORD_NAME
 from ..config import load_config, resolve, write_params_file
 from ..params import NODE_NAMES, RigParams
 from .coordinator import NS, CoordinatorNode, blame, chain
+from .verdict import (
+    DEGRADED,
+    EXIT_DEGRADED,
+    FAILED,
+    RunFacts,
+    StreamWatch,
+    Thresholds,
+    Verdict,
+    judge,
+)
 
 #: how often the runner looks at its children, the step timeout and the clock (s).
 POLL_S = 0.05
@@ -63,8 +77,15 @@ STOP_TIMEOUTS_S = (3.0, 2.0, 2.0)
 GRAPH_TIMEOUT_S = 30.0
 #: the graph must stay complete this long before stepping (s); see :func:`_wait_graph`.
 GRAPH_SETTLE_S = 1.0
-#: default lockstep step timeout (s).
+#: default lockstep step timeout (s): a step waiting longer is reported as slow (and the
+#: nodes checked); it fails only when a node is dead or stopped, or the graph broke.
 STEP_TIMEOUT_S = 5.0
+#: while a step is slow, check the graph's endpoints this often (s).
+STALL_CHECK_S = 1.0
+#: node warnings relayed to stderr: at most LOG_BURST lines per node per LOG_WINDOW_S.
+LOG_BURST, LOG_WINDOW_S = 5, 5.0
+#: an explicit --domain-id: look this long for another rig before starting (s).
+PROBE_S = 2.5
 #: lockstep: wait at most this long after the last command for the recorder's last samples.
 DRAIN_TIMEOUT_S = 5.0
 EXECUTORS = ('events', 'single_threaded')
@@ -101,6 +122,11 @@ class RunResult:
         the child's exit was seen within one poll).
     :param recorder_wait_s: lockstep: wall time stepping paused for the recorder to catch up
         (back-pressure, see :class:`~.coordinator.CoordinatorNode`).
+    :param verdict: ok / degraded / failed with its findings (:mod:`.verdict`).
+    :param strict: a degraded verdict fails the run (exit 3).
+    :param slow_steps: lockstep: steps that waited longer than the step timeout.
+    :param traffic: per node, its ``published.<topic>`` / ``received.<topic>`` counts (last
+        diagnostics), and per topic under ``recorder`` the messages in the bag.
     """
 
     ok: bool
@@ -128,23 +154,35 @@ class RunResult:
     detect_s: float | None = None
     cpu_pct: dict[str, float] = field(default_factory=dict)
     recorder_wait_s: float = 0.0
+    verdict: Verdict | None = None
+    strict: bool = False
+    slow_steps: int = 0
+    traffic: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
     def exit_code(self) -> int:
-        """The ``run`` command's exit status: 0 ok, 130/143 for SIGINT/SIGTERM, 1 else."""
-        if self.ok:
-            return EXIT_OK
+        """The ``run`` command's exit status: 0 ok (or degraded without ``strict``),
+        130/143 for SIGINT/SIGTERM, 3 degraded with ``strict``, 1 else."""
         if self.interrupted == 'SIGINT':
             return 130
         if self.interrupted == 'SIGTERM':
             return 143
-        return EXIT_FAILED
+        if not self.ok:
+            return EXIT_FAILED
+        if self.verdict is not None and self.verdict.status == FAILED:
+            return EXIT_FAILED
+        if self.strict and self.verdict is not None and self.verdict.status == DEGRADED:
+            return EXIT_DEGRADED
+        return EXIT_OK
 
     def as_json(self) -> dict[str, Any]:
         """The ``run --json`` object: the metrics keys plus the run's own."""
         out: dict[str, Any] = dict(self.metrics or {})
         out.update({
-            'ok': self.ok, 'error': self.error, 'failed_node': self.failed_node,
+            'ok': self.exit_code == EXIT_OK, 'error': self.error,
+            'verdict': self.verdict.as_dict() if self.verdict is not None else None,
+            'strict': self.strict, 'slow_steps': self.slow_steps, 'traffic': self.traffic,
+            'failed_node': self.failed_node,
             'interrupted': self.interrupted, 'timing': self.timing,
             'single_process': self.single_process, 'slave': self.slave,
             'master': self.master, 'executor': self.executor, 'domain_id': self.domain_id,
@@ -321,6 +359,10 @@ class GraphCheck:
         # matched with every subscription on the graph (the writer side decides delivery).
         self.local_pubs = [p for n in local_nodes for p in n.publishers
                            if p.topic_name not in _UNCHECKED_TOPICS]
+        #: nodes in other processes whose publishers' matches must be reported
+        #: (``matched.<topic>`` in their diagnostics), and the reports (node -> values)
+        self.remote: list[str] = []
+        self.reports: Mapping[str, Mapping[str, str]] = {}
 
     def _names(self, kind: str, topic: str) -> list[str]:
         infos = (self.coord.get_publishers_info_by_topic(topic) if kind == 'pub'
@@ -361,9 +403,25 @@ class GraphCheck:
             if got < want:
                 out.append(f'a {p.topic_name} publisher in this process is matched with {got} '
                            f'of {want} subscriptions')
+        # Publishers in the nodes' processes: their own report of their matches (lockstep
+        # nodes report before stepping, realtime ones from the start).
+        for name in self.remote:
+            vals = self.reports.get(name)
+            if vals is None:
+                out.append(f'{name} has not reported its matched endpoints yet')
+                continue
+            for key, value in vals.items():
+                if not key.startswith('matched.'):
+                    continue
+                topic = self.coord.resolve_topic_name(key[len('matched.'):])
+                want = len(self._names('sub', topic))
+                got = int(value) if value.isdigit() else 0
+                if got < want:
+                    out.append(f"{name}'s {topic} publisher is matched with {got} of {want} "
+                               'subscriptions')
         for e in getattr(self.recorder, '_entries', ()):  # TODO(bag): a public API
             handle = getattr(e, 'handle', None)
-            if handle is None:
+            if handle is None or e.name in _UNCHECKED_TOPICS:
                 continue
             want = len(self._names('pub', e.name))
             got = handle.get_publisher_count()
@@ -373,9 +431,40 @@ class GraphCheck:
         return out
 
 
+def other_rig(node: Any, expected: Mapping[str, int]) -> str | None:
+    """Another rig on this domain, as one phrase naming it, or None.
+
+    A rig is another ``/clock`` publisher, or more nodes named ``coordinator``, ``recorder``
+    or after one of this run's rig nodes than ``expected`` (name -> how many are this run's
+    own so far). A node of another name (an external driver, even one named ``slave_sim``
+    when this run has none) is not a rig.
+
+    :param node: any node of this run (for the graph queries).
+    """
+    names = [n for n, _ns in node.get_node_names_and_namespaces()]
+    for name, mine in expected.items():
+        n = names.count(name)
+        if n > mine:
+            return f'another node named {name} (a second rig, {n} on the graph)'
+    clock = node.resolve_topic_name(topics.CLOCK.name)
+    pubs = [i.node_name for i in node.get_publishers_info_by_topic(clock)]
+    ours = expected.get('coordinator', 0)
+    if len(pubs) > ours:
+        others = sorted(set(pubs) - {'coordinator'}) or ['coordinator']
+        shown = [UNNAMED if n == _UNKNOWN_NODE else n for n in others]
+        return f'another /clock publisher (node {", ".join(shown)})'
+    return None
+
+
+#: what rmw reports for an endpoint whose participant's node names are not yet discovered
+_UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+UNNAMED = 'not yet named'
+
+
 # -- realtime figures ---------------------------------------------------------------------------
 def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
-                     diagnostics: dict[str, dict[str, str]] | None = None) -> dict[str, Any]:
+                     diagnostics: dict[str, dict[str, str]] | None = None,
+                     published: int | None = None) -> dict[str, Any]:
     """Timing of a realtime run from its bag (ROS wall clock timeline).
 
     * ``achieved_hz``: slave samples per second of wall time (slave_sim publishes one per
@@ -388,6 +477,10 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
       the time since the newest slave sample arrived (both as received by the recorder; the
       path runs through NDOB and TTC, each on its own timer);
     * ``nodes``: per node, the timing keys of its last ``diagnostics`` (its own timer's view).
+    * ``recorder_lost``: slave samples published (``published``, slave_sim's own count) but
+      not in the bag; when some were lost, ``achieved_hz`` counts the published ones and
+      ``missed_deadlines`` leaves the lost ones out, so a recorder stall does not pass for
+      a slow rig.
     """
     from ..bag.reader import BagReader
 
@@ -410,6 +503,11 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
         out['jitter_p99_us'] = float(np.percentile(np.abs(iv - period_ns), 99) / 1e3)
         gaps = (np.diff(state.stamp_ns) + period_ns // 2) // period_ns - 1
         missed = int(gaps[gaps > 0].sum())
+        lost = max(0, published - t.size) if published is not None else 0
+        if lost and span > 0:
+            out['achieved_hz'] = float((published - 1) / span)
+            missed = max(0, missed - lost)
+        out['recorder_lost'] = lost
         out['missed_deadlines'] = missed
         periods = (int(state.stamp_ns[-1] - state.stamp_ns[0]) + period_ns // 2) // period_ns
         out['missed_pct'] = float(100.0 * missed / max(1, periods))
@@ -449,18 +547,109 @@ def last_diagnostics(reader: Any) -> dict[str, dict[str, str]]:
     return out
 
 
+# -- what the recorder's take thread tells the runner -------------------------------------------
+class DiagnosticsTap:
+    """The values of each node's latest ``diagnostics`` status (a recorder tap).
+
+    A node restarted mid-run (``--allow-restart``) counts from 0 again: a count that goes
+    down is added to what the node's earlier life counted, so the counts are the run's.
+    """
+
+    def __init__(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        self._type = DiagnosticArray
+        self.latest: dict[str, dict[str, str]] = {}
+        self._raw: dict[str, dict[str, int]] = {}
+        self._base: dict[str, dict[str, int]] = {}
+
+    def __call__(self, data: bytes, _recv_ns: int) -> None:
+        from rclpy.serialization import deserialize_message
+
+        arr = deserialize_message(data, self._type)
+        for st in arr.status:
+            vals = {kv.key: kv.value for kv in st.values}
+            raw = self._raw.setdefault(st.name, {})
+            base = self._base.setdefault(st.name, {})
+            for key, value in vals.items():
+                if not value.isdigit() or key.startswith('matched.'):
+                    continue
+                n = int(value)
+                if n < raw.get(key, 0):  # a new process of the same node
+                    base[key] = base.get(key, 0) + raw[key]
+                raw[key] = n
+                if key in base:
+                    vals[key] = str(n + base[key])
+            self.latest[st.name] = vals
+
+
+class LogRelay:
+    """Warnings and errors of the nodes' ``/rosout`` to stderr, one line each, prefixed
+    with the node's name, at most :data:`LOG_BURST` lines per node per :data:`LOG_WINDOW_S`
+    (the next line says how many were held back). Nodes whose log already reaches this
+    process's stderr (those in this process) are skipped."""
+
+    WARN = 30
+
+    def __init__(self, progress: Progress, *, skip: set[str] | None = None,
+                 stream: Any = None) -> None:
+        from rcl_interfaces.msg import Log
+
+        self._type = Log
+        self.progress = progress
+        self.skip = skip if skip is not None else set()
+        self.stream = stream if stream is not None else sys.stderr
+        self._lock = threading.Lock()
+        self._window: dict[str, tuple[float, int, int]] = {}  # name -> (start, shown, held)
+        self.relayed = 0
+        self.held = 0
+
+    def __call__(self, data: bytes, _recv_ns: int) -> None:
+        from rclpy.serialization import deserialize_message
+
+        msg = deserialize_message(data, self._type)
+        if msg.level < self.WARN or msg.name in self.skip:
+            return
+        self.relay(msg.name, int(msg.level), msg.msg)
+
+    def relay(self, name: str, level: int, text: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            start, shown, held = self._window.get(name, (now, 0, 0))
+            if now - start >= LOG_WINDOW_S:
+                start, shown = now, 0
+            if shown >= LOG_BURST:
+                self._window[name] = (start, shown, held + 1)
+                self.held += 1
+                return
+            self._window[name] = (start, shown + 1, 0)
+            lvl = {30: 'WARN', 40: 'ERROR', 50: 'FATAL'}.get(level, str(level))
+            more = f' ({held} more held back)' if held else ''
+            first = text.splitlines()[0] if text else ''
+            self.progress.line(f'run: [{name}] {lvl}: {first}{more}', self.stream)
+            self.relayed += 1
+
+
 # -- the run --------------------------------------------------------------------------------
 class _Signals:
-    """SIGINT/SIGTERM set a flag the run loop reads (main thread only)."""
+    """SIGINT/SIGTERM set a flag the run loop reads (main thread only).
+
+    Nested uses share the outermost one (``run_graph`` holds it from the first node to the
+    last metric; ``_run`` enters it again)."""
+
+    _active: _Signals | None = None
 
     def __init__(self) -> None:
         self.received: int | None = None
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> _Signals:
+        if _Signals._active is not None:
+            return _Signals._active
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._handle)
+            _Signals._active = self
         return self
 
     def _handle(self, signum: int, _frame: FrameType | None) -> None:
@@ -470,6 +659,9 @@ class _Signals:
         self.received = signum
 
     def __exit__(self, *_exc: object) -> None:
+        if _Signals._active is not self:
+            return  # an inner use of the outer instance
+        _Signals._active = None
         for sig, old in self._old.items():
             signal.signal(sig, old)
 
@@ -514,12 +706,21 @@ class Progress:
         self._next = 0.0
         self._last: tuple[float, int] | None = None
         self._dirty = False
+        #: a slow step, shown at the end of the progress line
+        self.note = ''
+        # the log relay writes from the recorder's thread: one line at a time
+        self._lock = threading.Lock()
+
+    def line(self, text: str, stream: Any = None) -> None:
+        """Print one whole line (any thread), after ending a ``\\r`` progress line."""
+        with self._lock:
+            self._end_line()
+            print(text, file=stream or self.stream, flush=True)
 
     def say(self, text: str) -> None:
         if not self.enabled:
             return
-        self.end_line()
-        print(f'run: {text}', file=self.stream, flush=True)
+        self.line(f'run: {text}')
 
     def update(self, now: float, coord: CoordinatorNode, steps: int) -> None:
         if not self.enabled or now < self._next or coord.started_at is None:
@@ -532,14 +733,19 @@ class Progress:
             rate = (steps - self._last[1]) / (now - self._last[0])
         self._last = (now, steps)
         line = (f'sim {sim:8.3f} / {coord.duration_s:g} s   {sim / wall if wall > 0 else 0:5.2f}x '
-                f'real time   {rate:8,.0f} steps/s')
+                f'real time   {rate:8,.0f} steps/s' + (f'   {self.note}' if self.note else ''))
         if self.tty:
-            print(f'\rrun: {line}', end='', file=self.stream, flush=True)
-            self._dirty = True
+            with self._lock:
+                print(f'\rrun: {line}', end='', file=self.stream, flush=True)
+                self._dirty = True
         else:
-            print(f'run: {line}', file=self.stream, flush=True)
+            self.line(f'run: {line}')
 
     def end_line(self) -> None:
+        with self._lock:
+            self._end_line()
+
+    def _end_line(self) -> None:
         if self._dirty:
             print(file=self.stream, flush=True)
             self._dirty = False
@@ -555,6 +761,7 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
               allow_restart: bool = False, t_from_s: float | None = None, quiet: bool = False,
               argv: Sequence[str] | None = None, home: bool = False,
               allow_external_commanders: bool = False,
+              thresholds: Thresholds | None = None, strict: bool = False,
               on_started: Callable[[dict[str, Any]], None] | None = None,
               on_poll: Callable[[CoordinatorNode], None] | None = None) -> RunResult:
     """Run the graph once; see the module docstring.
@@ -571,8 +778,12 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     :param domain_id: ROS domain; default: a leased private one.
     :param record_dir: keep the bag there (else a temporary bag, deleted at the end).
     :param executor: ``events`` (EventsExecutor) or ``single_threaded``, in the runner.
-    :param step_timeout_s: lockstep: a step taking longer (wall) is an error naming the node.
+    :param step_timeout_s: lockstep: a step taking longer (wall) is reported as slow in the
+        progress line and counted (:attr:`RunResult.slow_steps`); it fails only if a node
+        is dead or stopped, or the graph broke.
     :param graph_timeout_s: wait this long for the graph to come up.
+    :param thresholds: when the verdict is degraded or failed (:class:`.verdict.Thresholds`).
+    :param strict: a degraded verdict fails the run (exit 3).
     :param allow_restart: a node process that exits is reported, not fatal (it can be
         restarted by hand on the same domain with the same params file).
     :param home: move the slave to ``master_sim.home_q_rad`` first (:func:`master_start`).
@@ -613,8 +824,10 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
         raise RunError(f'--slave {slave!r}: expected one of {list(SLAVES)}')
     if executor not in EXECUTORS:
         raise RunError(f'--executor {executor!r}: expected one of {list(EXECUTORS)}')
-    if not step_timeout_s > 0:
-        raise RunError(f'--step-timeout {step_timeout_s}: expected a positive number of s')
+    for opt, value in (('--step-timeout', step_timeout_s), ('--graph-timeout', graph_timeout_s)):
+        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            raise RunError(f'{opt} {value}: expected a positive, finite number of s')
+    thresholds = thresholds if thresholds is not None else Thresholds()
     master_kind, master_bag = parse_master(master)
     if home and master_kind != 'sim':
         raise RunError('--home: needs the simulated master (--master sim), which leads the '
@@ -625,19 +838,27 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
     if record_dir is not None and Path(record_dir).exists() and not overwrite:
         raise RunError(f'--record {record_dir}: already exists (pass --overwrite to replace '
                        'it)')
+    if record_dir is not None:
+        check_record_dir(Path(record_dir))
 
     nodes = [n for n in NODE_NAMES
              if not (n == 'slave_sim' and slave == 'external')
              and not (n in ('human_force', 'master_sim') and master_kind != 'sim')]
-    leased = domain_id is None
-    if domain_id is None:
-        from ..domains import acquire
+    from ..domains import DomainBusyError, acquire, acquire_id
 
+    probe_domain = domain_id is not None
+    previous_holder = -1  # -1: an automatic lease
+    if domain_id is None:
         domain_id = acquire()
+    else:
+        try:
+            previous_holder = acquire_id(domain_id)
+        except DomainBusyError as exc:
+            raise RunError(f'--domain-id {domain_id}: {exc}') from None
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     tmp = Path(tempfile.mkdtemp(prefix='teleop_ndob_run_'))
     result = RunResult(ok=False, timing=timing, single_process=single_process, slave=slave,
-                       master=master, executor=executor, domain_id=domain_id)
+                       master=master, executor=executor, domain_id=domain_id, strict=strict)
     progress = Progress(not quiet)
     try:
         params_file = write_params_file(rig, tmp / 'params.yaml')
@@ -653,21 +874,30 @@ def run_graph(rig: RigParams | None = None, *, scenario: str = 'paper',
                        'slave': slave, 'home': str(home).lower(), 'master': master,
                        'executor': executor,
                        'package_version': __version__})
-        _run(rig, result, progress, nodes=nodes, master_bag=master_bag, tmp=tmp,
-             params_file=params_file, bag=bag, overwrite=overwrite, record=record,
-             step_timeout_s=step_timeout_s, graph_timeout_s=graph_timeout_s,
-             allow_restart=allow_restart, on_started=on_started, on_poll=on_poll,
-             signer=signer, recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError))
-        if bag.exists():
-            _analyse(result, bag, rig, t_from_s)
+        # One signal handler from the first node to the last metric: a Ctrl-C while stopping
+        # or analysing still gives a result (interrupted, exit 130), never a traceback.
+        with _Signals() as sigs:
+            _run(rig, result, progress, nodes=nodes, master_bag=master_bag, tmp=tmp,
+                 params_file=params_file, bag=bag, overwrite=overwrite, record=record,
+                 step_timeout_s=step_timeout_s, graph_timeout_s=graph_timeout_s,
+                 allow_restart=allow_restart, on_started=on_started, on_poll=on_poll,
+                 recorder_parts=(RecorderConfig, RecorderNode, graph_topics, BagError),
+                 thresholds=thresholds, probe_domain=probe_domain, signer=signer)
+            if bag.exists() and sigs.received is None and result.wall_s > 0:
+                _analyse(result, bag, rig, t_from_s)
+            if sigs.received is not None and result.interrupted is None:
+                result.interrupted = signal.Signals(sigs.received).name
+                result.error = f'interrupted by {result.interrupted} while stopping'
         result.bag_path = str(bag) if record_dir is not None else None
     finally:
         progress.end_line()
         shutil.rmtree(tmp, ignore_errors=True)
-        if leased:
-            from ..domains import release
+        from ..domains import release, release_id
 
+        if previous_holder < 0:
             release(domain_id)
+        else:
+            release_id(domain_id, previous_holder)
     return result
 
 
@@ -699,6 +929,35 @@ def _add_auth(params_file: Path, tmp: Path, *, allow_external: bool, master_repl
     return auth.Signer(auth.read_key_file(key_file))
 
 
+def check_record_dir(path: Path) -> None:
+    """Refuse a ``--record`` directory that cannot be written, before anything starts.
+
+    :raises RunError: one line naming the directory and why (read-only, not a directory,
+        a pseudo file system such as /proc or /sys).
+    """
+    path = path.absolute()
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    real = parent.resolve()
+    if real.parts[1:2] in (('proc',), ('sys',), ('dev',)):
+        raise RunError(f'--record {path}: /{real.parts[1]} is a kernel pseudo file system, '
+                       'not a place for a bag')
+    if not parent.is_dir():
+        raise RunError(f'--record {path}: {parent} is not a directory')
+    probe = parent / f'.teleop_ndob_write_probe_{os.getpid()}'
+    try:
+        fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    except OSError as exc:
+        why = {errno.EROFS: 'read-only file system', errno.EACCES: 'permission denied',
+               errno.EPERM: 'permission denied', errno.ENOSPC: 'no space left'
+               }.get(exc.errno or 0, exc.strerror or str(exc))
+        raise RunError(f'--record {path}: cannot write in {parent}: {why}') from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        probe.unlink()
+
+
 def _analyse(result: RunResult, bag: Path, rig: RigParams, t_from_s: float | None) -> None:
     from ..analysis.metrics import bag_metrics
 
@@ -708,7 +967,9 @@ def _analyse(result: RunResult, bag: Path, rig: RigParams, t_from_s: float | Non
         result.metrics_error = f'{type(exc).__name__}: {exc}'
     if result.timing == 'realtime':
         try:
-            result.realtime = realtime_figures(bag, rig)
+            sim = result.traffic.get('slave_sim', {})
+            result.realtime = realtime_figures(
+                bag, rig, published=sim.get('published.' + topics.SLAVE_STATE.name))
             if result.metrics is not None:
                 result.realtime['tracking_rms_rad'] = result.metrics.get('tracking_rms_rad')
             result.realtime['cpu_pct_per_node'] = dict(result.cpu_pct)
@@ -721,13 +982,23 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
          record: dict[str, str], step_timeout_s: float, graph_timeout_s: float,
          allow_restart: bool, on_started: Callable[[dict[str, Any]], None] | None,
          on_poll: Callable[[CoordinatorNode], None] | None, recorder_parts: tuple[Any, ...],
-         signer: Any = None) -> None:
+         thresholds: Thresholds, probe_domain: bool, signer: Any = None) -> None:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
     RecorderConfig, RecorderNode, graph_topics, BagError = recorder_parts
+    from ..nodes.recorder import recorded_topic
+
     lockstep = rig.common.timing == 'lockstep'
+    diag_tap = DiagnosticsTap()
+    relay = LogRelay(progress, skip={'coordinator', 'recorder', 'master_replay'})
+    slave_watch = StreamWatch()
+    taps: dict[str, Any] = {topics.DIAGNOSTICS.name: diag_tap, topics.ROSOUT.name: relay}
+    if not lockstep:
+        taps[topics.SLAVE_STATE.name] = slave_watch
+    go_ns: list[int] = []
+    at_end: dict[str, dict[str, str]] = {}  # the nodes' statuses when stepping ended
     procs: list[NodeProcess] = []
     in_process: dict[str, Any] = {}
     from ..nodes.auth import RUN_ENCLAVE, security_requested
@@ -750,9 +1021,10 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                 recorded_topics += (RecordedTopic(topics.RIG_START.name,
                                                   topics.RIG_START.type_name, True, 1),)
             recorder = RecorderNode(
-                RecorderConfig(out_dir=str(bag), topics=recorded_topics, overwrite=overwrite,
-                               clock='sim' if lockstep else 'ros'),
-                run_record=record, context=ctx)
+                RecorderConfig(out_dir=str(bag), topics=(
+                    *recorded_topics, recorded_topic(topics.ROSOUT, transient_local=True)),
+                    overwrite=overwrite, clock='sim' if lockstep else 'ros'),
+                run_record=record, taps=taps, context=ctx)
             ex.add_node(recorder)
             cmd_topic = '/' + topics.SLAVE_COMMAND.name
 
@@ -761,14 +1033,18 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                 return c.received if c is not None else 0
 
             coord = CoordinatorNode(rig, context=ctx, recorded=recorded,
-                                    gate_estimate='ndob' in nodes, signer=signer)
+                                    gate_estimate='ndob' in nodes, signer=signer,
+                                    abort_if=lambda: recorder.write_error is not None)
             ex.add_node(coord)
             if master_bag is not None:
                 from ..analysis.replay import make_master_replay
 
                 replay = make_master_replay(master_bag, timing=rig.common.timing, context=ctx)
                 ex.add_node(replay)
+            if probe_domain and not _probe_domain(ex, coord, result, sigs, nodes):
+                return
             if result.single_process:
+                relay.skip.update(nodes)
                 for name in nodes:
                     node = _node_class(name)(
                         context=ctx, cli_args=['--ros-args', '--params-file', str(params_file)])
@@ -795,8 +1071,11 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
                                             nodes=nodes),
                                local_nodes=[coord, recorder, *in_process.values(),
                                             *([replay] if replay else [])])
+            check.remote = [p.name for p in procs]
+            check.reports = diag_tap.latest
+            own = {'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 1)}
             if not _wait_graph(ex, check, procs, in_process, sigs, result, graph_timeout_s,
-                               allow_restart):
+                               allow_restart, own):
                 return
             progress.say('graph complete; ' + ('stepping' if lockstep else 'go'))
             if not lockstep and result.slave == 'external':
@@ -809,13 +1088,17 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
             cpu0['runner'] = _own_cpu_s()
             if replay is not None and not lockstep:
                 replay.start()
+            slave_watch.start_ns = time.time_ns()
             coord.start()
+            go_ns.append(time.time_ns())
             if on_started is not None:
                 on_started({'domain_id': result.domain_id, 'params_file': str(params_file),
                             'pids': dict(result.node_pids)})
             _step(ex, coord, recorder, procs, in_process, sigs, result, progress,
-                  step_timeout_s, allow_restart, on_poll)
+                  step_timeout_s, allow_restart, on_poll, check)
             coord.stop()
+            go_ns.append(time.time_ns())
+            at_end.update(diag_tap.latest)
             t_end = time.monotonic()
             started = coord.started_at if coord.started_at is not None else t_end
             result.wall_s = (coord.finished_at or t_end) - started
@@ -849,7 +1132,20 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
             if recorder is not None:
                 with contextlib.suppress(Exception):
                     ex.remove_node(recorder)
-                recorder.destroy_node()  # closes the bag: complete and valid
+
+                def final_records() -> dict[str, dict[str, str]]:
+                    if recorder.write_error is not None and result.error is None:
+                        result.ok = False
+                        result.error = f'recording failed: {recorder.write_error}'
+                    if not go_ns:  # never started stepping: nothing to judge
+                        return {}
+                    _judge(result, rig, thresholds, diag_tap, recorder, slave_watch, go_ns,
+                           at_end)
+                    assert result.verdict is not None
+                    return {RUN_RECORD_NAME: {**_strings(record),
+                                              **result.verdict.as_record()}}
+                recorder.close(final_records)  # the bag: complete and valid
+                recorder.destroy_node()
                 if recorder.write_error is not None and result.error is None:
                     result.ok = False
                     result.error = f'recording failed: {recorder.write_error}'
@@ -860,6 +1156,72 @@ def _run(rig: RigParams, result: RunResult, progress: Progress, *, nodes: list[s
             with contextlib.suppress(Exception):
                 ex.shutdown()
             rclpy.try_shutdown(context=ctx)
+
+
+def _strings(record: dict[str, Any]) -> dict[str, str]:
+    import json
+
+    return {str(k): v if isinstance(v, str) else json.dumps(v, sort_keys=True)
+            for k, v in record.items()}
+
+
+def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: DiagnosticsTap,
+           recorder: Any, watch: StreamWatch, go_ns: list[int],
+           at_end: dict[str, dict[str, str]]) -> None:
+    """The verdict (:mod:`.verdict`) of the run, into ``result``."""
+    c = rig.common
+    lockstep = c.timing == 'lockstep'
+    period_ns = round(1e9 / c.rate_hz)
+    planned = int(round(c.duration_s * 1e9 / period_ns)) + (1 if lockstep else 0)
+    ticks = diag.latest.get('ttc', {}).get('ticks', '')
+    if not lockstep and ticks.isdigit():
+        # Realtime: what the TTC's timer could command. Periods a busy machine missed are a
+        # rate problem, reported by the realtime figures (missed deadlines), not a short run.
+        planned = min(planned, int(ticks))
+    facts = RunFacts(
+        timing=c.timing, planned_commands=planned,
+        diagnostics=dict(diag.latest),
+        recorded={k: v.recorded for k, v in recorder.counters().items()},
+        error=result.error, slave_watch=watch, go_ns=go_ns[0],
+        end_ns=go_ns[1] if len(go_ns) > 1 else None,
+        state_timeout_s=rig.ttc.state_timeout_s,
+        interrupted=result.interrupted is not None,
+        watchdog_diagnostics=at_end if at_end else None)
+    result.verdict = verdict = judge(facts, thresholds)
+    for node, vals in facts.diagnostics.items():
+        counts = {k: int(x) for k, x in vals.items()
+                  if k.startswith(('published.', 'received.')) and x.isdigit()}
+        if counts:
+            result.traffic[node] = counts
+    result.traffic['recorder'] = {k.lstrip('/'): n for k, n in facts.recorded.items()}
+    if result.ok and verdict.status == FAILED:
+        result.ok = False
+        first = next(f for f in verdict.findings if f.severity == FAILED)
+        result.error = first.message
+        result.failed_node = next((f.node for f in verdict.findings
+                                   if f.severity == FAILED and f.node), None)
+
+
+def _probe_domain(ex: Any, coord: CoordinatorNode, result: RunResult, sigs: _Signals,
+                  nodes: Sequence[str]) -> bool:
+    """An explicit domain id: look for another rig for :data:`PROBE_S` before any node
+    starts (discovery takes 0.4-2.5 s); False (and the error set) if there is one."""
+    deadline = time.monotonic() + PROBE_S
+    found: str | None = None
+    while time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=POLL_S)
+        if sigs.received is not None:
+            result.interrupted = signal.Signals(sigs.received).name
+            result.error = f'interrupted by {result.interrupted} before the graph was up'
+            return False
+        found = other_rig(coord, {'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 0)})
+        if found is not None and UNNAMED not in found:
+            break  # else wait for its name, until the deadline
+    if found is not None:
+        result.error = (f'refusing to start: domain {result.domain_id} has another rig: '
+                        f'{found}')
+        return False
+    return True
 
 
 def _own_cpu_s() -> float:
@@ -899,14 +1261,14 @@ def _check_nodes(procs: Sequence[NodeProcess], in_process: dict[str, Any], resul
 
 def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
                 in_process: dict[str, Any], sigs: _Signals, result: RunResult,
-                timeout_s: float, allow_restart: bool) -> bool:
+                timeout_s: float, allow_restart: bool, own: Mapping[str, int]) -> bool:
     deadline = time.monotonic() + timeout_s
     next_check = 0.0
     complete_since: float | None = None
-    # Between two other processes the runner cannot see whether a pair is matched, only that
-    # both endpoints are announced; DDS matches them from the same announcements within
-    # milliseconds, and this margin (multi-process only) covers that.
-    settle_s = GRAPH_SETTLE_S if procs or result.slave == 'external' else 0.0
+    # Between two other processes the runner sees a pair's match in the publisher's own
+    # report (GraphCheck.remote); only an external driver's publishers, which report
+    # nothing, get a margin instead.
+    settle_s = GRAPH_SETTLE_S if result.slave == 'external' else 0.0
     while True:
         ex.spin_once(timeout_sec=POLL_S)
         now = time.monotonic()
@@ -918,6 +1280,11 @@ def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
             result.error = f'interrupted by {result.interrupted} before the graph was up'
             return False
         if not _check_nodes(procs, in_process, result, False, None):
+            return False
+        other = other_rig(check.coord, own)
+        if other is not None:
+            result.error = (f'refusing to start: domain {result.domain_id} has another rig: '
+                            f'{other}')
             return False
         missing = check.missing()
         if missing:
@@ -937,8 +1304,10 @@ def _wait_graph(ex: Any, check: GraphCheck, procs: Sequence[NodeProcess],
 def _step(ex: Any, coord: CoordinatorNode, recorder: Any, procs: Sequence[NodeProcess],
           in_process: dict[str, Any], sigs: _Signals, result: RunResult, progress: Progress,
           step_timeout_s: float, allow_restart: bool,
-          on_poll: Callable[[CoordinatorNode], None] | None) -> None:
+          on_poll: Callable[[CoordinatorNode], None] | None, check: GraphCheck) -> None:
     chain_ = chain(slave=result.slave, master=result.master)
+    slow_k = -1            # the last step reported as slow
+    next_graph_check = 0.0
     # The executor dispatches callbacks in its own loop (C++ for the EventsExecutor) and
     # returns every POLL_S for the checks below: one return to Python per poll, not per
     # callback.
@@ -952,33 +1321,76 @@ def _step(ex: Any, coord: CoordinatorNode, recorder: Any, procs: Sequence[NodePr
             return
         if not _check_nodes(procs, in_process, result, allow_restart, coord.sim_elapsed_s(now)):
             return
-        if coord.stalled(now, step_timeout_s) and coord.paused:
-            result.error = (f'lockstep step {coord.k}: the recorder fell more than '
-                            f'{step_timeout_s:g} s behind the graph')
+        if recorder.write_error is not None:  # disk full: stop at the first write error
+            result.error = (f'recording failed at sim t = {coord.sim_elapsed_s(now):.3f} s: '
+                            f'{recorder.write_error}')
             return
+        progress.note = ''
         if coord.stalled(now, step_timeout_s):
-            counts = {name: c.received for name, c in recorder.counters().items()}
-            # the recorder counts outsiders' messages too; the coordinator only the rig's
-            counts['/' + topics.SLAVE_COMMAND.name] = coord.commands
-            node, topic = blame(counts, coord.k, chain_)
+            # Slow is not dead: a step waits as long as every node lives and the graph holds.
+            waited = now - (coord.last_progress or now)
             t = coord.k * coord.period_ns / NS
-            result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) timed out after '
-                            f'{step_timeout_s:g} s: {node} did not publish {topic} '
-                            f'(received {counts.get("/" + topic, 0)} of {coord.k + 1})')
-            result.failed_node = node
-            if coord.rejected:
-                reasons = ', '.join(f'{r}: {n}' for r, n in sorted(coord.rejected.items()))
-                result.error += (f'; messages on {topics.SLAVE_COMMAND.name} not from the '
-                                 f'rig were ignored ({reasons})')
-            tail = next((p.log_tail() for p in procs if p.name == node), '')
-            if tail:
-                result.error += f'; its last output:\n{tail}'
-            return
+            if coord.paused:
+                waiting = 'the recorder'
+                if not recorder.alive:
+                    result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s): the '
+                                    "recorder's threads stopped")
+                    result.failed_node = 'recorder'
+                    return
+            else:
+                counts = {name: c.received for name, c in recorder.counters().items()}
+                # the recorder counts outsiders' messages too; the coordinator only the rig's
+                counts['/' + topics.SLAVE_COMMAND.name] = coord.commands
+                node, topic = blame(counts, coord.k, chain_)
+                waiting = f'{node} ({topic}: {counts.get("/" + topic, 0)} of {coord.k + 1})'
+                if coord.rejected:
+                    reasons = ', '.join(f'{r}: {n}' for r, n in sorted(coord.rejected.items()))
+                    waiting += (f'; messages on {topics.SLAVE_COMMAND.name} not from the rig '
+                                f'were ignored ({reasons})')
+                stopped = [(p, st) for p in procs if (st := proc_state(p.pid)) in STOPPED]
+                if stopped:
+                    p, st = stopped[0]
+                    result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) stalled '
+                                    f'for {waited:.1f} s: node {p.name} (pid {p.pid}) is '
+                                    f'stopped (/proc state {st}: SIGSTOP or a debugger); '
+                                    f'waiting for {waiting}')
+                    result.failed_node = p.name
+                    return
+                if now >= next_graph_check:
+                    next_graph_check = now + STALL_CHECK_S
+                    missing = check.missing()
+                    if missing:
+                        result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) '
+                                        f'stalled for {waited:.1f} s: the graph broke: '
+                                        + '; '.join(missing))
+                        first = missing[0].split(' ', 1)[0]
+                        result.failed_node = first if first in NODE_NAMES else None
+                        return
+            if coord.k != slow_k:
+                slow_k = coord.k
+                result.slow_steps += 1
+            progress.note = f'step {coord.k} slow: {waited:.1f} s waiting for {waiting}'
         coord.poll(now)
         if on_poll is not None:
             on_poll(coord)
         progress.update(now, coord, coord.commands)
+    if recorder.write_error is not None:
+        result.error = (f'recording failed at sim t = {coord.sim_elapsed_s():.3f} s: '
+                        f'{recorder.write_error}')
+        return
     result.ok = True
+
+
+#: /proc/<pid>/stat states of a stopped process (SIGSTOP, tracing stop).
+STOPPED = ('T', 't')
+
+
+def proc_state(pid: int) -> str | None:
+    """The state letter of a process (``R``, ``S``, ``T`` stopped, ``Z`` ...), None if gone."""
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except (OSError, IndexError):
+        return None
 
 
 def _drain(ex: Any, coord: CoordinatorNode, recorder: Any, result: RunResult) -> None:
@@ -1006,6 +1418,14 @@ def print_result(result: RunResult, *, json_out: bool,
 
     if result.error:
         eprint(f'teleop-ndob run: error: {result.error}')
+    v = result.verdict
+    if v is not None:
+        for f in v.findings:
+            if f.message != result.error:
+                eprint(f'run: {f.severity}: {f.message}')
+        if v.status != 'ok' or result.ok:
+            strict = ' (--strict: exit 3)' if result.strict and v.status == DEGRADED else ''
+            eprint(f'run: verdict {v.status}{strict}')
     if result.ok:
         eprint(f'run: {result.steps} steps in {result.wall_s:.2f} s '
                f'({result.steps_per_s:,.0f} steps/s, {result.real_time_factor:.2f}x real time)')
@@ -1025,7 +1445,7 @@ def print_result(result: RunResult, *, json_out: bool,
 
         for warning in slave_timing_warnings(result.metrics):
             eprint(f'run: warning: {warning}')
-    if result.bag_path:
+    if result.bag_path and any(Path(result.bag_path).glob('*.mcap')):
         eprint(f'run: recorded {result.bag_path}')
     if json_out:
         print(json.dumps(result.as_json(), sort_keys=True, default=str))

@@ -74,6 +74,9 @@ FUTURE_TOLERANCE_S = 0.05
 WARN_THROTTLE_S = 1.0
 #: realtime diagnostics period (s).
 DIAGNOSTICS_PERIOD_S = 0.5
+#: lockstep, before the first /clock: diagnostics this often (s), so the runner can see
+#: that every publisher of the node is matched (``matched.<topic>``) before stepping.
+READY_PERIOD_S = 0.25
 _NS = 1_000_000_000
 
 _SCALAR_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
@@ -250,6 +253,11 @@ class RigNode(Node):
                                                pub_qos(topics.DIAGNOSTICS))
         self._diag_every_k = max(1, int(round(1e9 / self.period_ns)))
         self._diag_timer = None
+        self._ready_timer: Any = None
+        if self.lockstep:
+            self._ready_timer = self.create_timer(
+                READY_PERIOD_S, self.guarded('diagnostics', self._on_ready_timer),
+                clock=self._steady)
         if not self.lockstep:
             self._diag_timer = self.create_timer(
                 DIAGNOSTICS_PERIOD_S, self.guarded('diagnostics', self.publish_diagnostics),
@@ -264,6 +272,38 @@ class RigNode(Node):
                                      sub_qos(topics.RIG_START), raw=True)
         if self._live_specs:
             self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    # -- traffic counters -----------------------------------------------------------------
+    # ``published.<topic>`` and ``received.<topic>`` in the diagnostics let the runner check
+    # the bag against what each node says it sent (a recorder that lost data) and put a
+    # node's rejections in proportion to its inputs.
+    def create_publisher(self, msg_type: Any, topic: str, *args: Any, **kwargs: Any) -> Any:
+        pub = super().create_publisher(msg_type, topic, *args, **kwargs)
+        counters = self.__dict__.get('counters')  # None while rclpy's Node.__init__ runs
+        if counters is not None and topic != topics.DIAGNOSTICS.name:
+            key = f'published.{topic}'
+            counters[key] = 0
+            self.__dict__.setdefault('_matched_pubs', {})[topic] = pub
+            publish = pub.publish
+
+            def counted(msg: Any) -> None:
+                publish(msg)
+                counters[key] += 1
+            pub.publish = counted  # type: ignore[method-assign]
+        return pub
+
+    def create_subscription(self, msg_type: Any, topic: str, callback: Callable[..., None],
+                            *args: Any, **kwargs: Any) -> Any:
+        counters = self.__dict__.get('counters')
+        if counters is None:
+            return super().create_subscription(msg_type, topic, callback, *args, **kwargs)
+        key = f'received.{topic}'
+        counters[key] = 0
+
+        def counted(*cb_args: Any) -> None:
+            counters[key] += 1
+            callback(*cb_args)
+        return super().create_subscription(msg_type, topic, counted, *args, **kwargs)
 
     # -- time ----------------------------------------------------------------------------
     def stamp_of(self, k: int) -> int:
@@ -362,7 +402,7 @@ class RigNode(Node):
             return
         self.fatal_error = message
         self.get_logger().fatal(f'stopping: {message}')
-        for tm in (self._timer, self._diag_timer):
+        for tm in (self._timer, self._diag_timer, self._ready_timer):
             if tm is not None:
                 tm.cancel()
         with contextlib.suppress(Exception):  # the context may be going down
@@ -376,6 +416,12 @@ class RigNode(Node):
             raise DivergenceError(f'{self.get_name()}: {self.fatal_error}')
 
     # -- triggering ----------------------------------------------------------------------
+    def _on_ready_timer(self) -> None:
+        if self.clock_k is not None:
+            self._ready_timer.cancel()  # stepping: the per-second diagnostics take over
+            return
+        self.publish_diagnostics()
+
     def _on_clock(self, data: bytes) -> None:  # lockstep only
         stamp = clock_ns_from_cdr(data)
         self.check_stamp_clock(stamp)
@@ -470,6 +516,8 @@ class RigNode(Node):
             values['scenario_time_s'] = f'{self.t_at(self.ros_now_ns()):.6f}'
         values.update(self.diagnostic_values())
         values.update({k: str(v) for k, v in sorted(self.counters.items())})
+        for topic, pub in self.__dict__.get('_matched_pubs', {}).items():
+            values[f'matched.{topic}'] = str(pub.get_subscription_count())
         values.update({k: str(v) for k, v in sorted(self.rejected.items())})
         if final:
             values['final'] = 'true'
@@ -496,9 +544,11 @@ class RigNode(Node):
         with contextlib.suppress(Exception):  # shutting down: best effort
             if self.context.ok():
                 self.publish_diagnostics(final=True)
-                if self._diag_pub.get_subscription_count() > 0:
-                    # let a recorder receive it before the writer goes away
-                    self._diag_pub.wait_for_all_acked(Duration(seconds=0.5))
+                # Let a recorder receive what was sent before the writers go away, so the
+                # bag holds every message the final published.<topic> counts.
+                for pub in (*self.__dict__.get('_matched_pubs', {}).values(), self._diag_pub):
+                    if pub.get_subscription_count() > 0:
+                        pub.wait_for_all_acked(Duration(seconds=0.5))
         super().destroy_node()
 
 

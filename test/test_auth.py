@@ -252,7 +252,7 @@ def test_a_bad_key_file_is_a_parameter_error(ros_context, executor, tmp_path, ke
 
 # -- the graph -------------------------------------------------------------------------------
 class _Outsider:
-    """An outsider on the run's domain (like ../shared/probes/attacker.py): every poll it
+    """An outsider on the run's domain (like issue 16's probe attacker.py): every poll it
     sends a NaN command, a valid torque [777, -777], and a master state and an estimate
     stamped with the current step, all untagged."""
 

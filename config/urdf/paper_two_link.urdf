@@ -6,7 +6,7 @@
      plane, so gravity along -z does no work and g(q) = 0, as in the paper.
 
      URDF joint angles are RELATIVE (joint2 is the forearm's angle from the upper arm); the
-     paper's q are ABSOLUTE link angles from the x axis (NOTES.md, errata (44)). Load it with
+     paper's q are ABSOLUTE link angles from the x axis (docs/equations.md, errata (44)). Load it with
      robot.angles: absolute (UrdfArm(..., angles='absolute')) to get the paper's coordinates:
      theta1 = q1, theta2 = q2 - q1.
 

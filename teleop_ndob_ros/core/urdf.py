@@ -14,7 +14,7 @@ model's coordinates ``q`` and adds the viscous friction and the payload::
 
 ``A`` is a permutation (``joints`` in any order) or, with ``angles='absolute'``, the
 permuted difference operator ``θ_i = q_i - q_{i-1}``: the paper's Section VI arm measures each
-link's angle from the x axis (NOTES.md, errata (44)), a URDF measures it from the previous
+link's angle from the x axis (docs/equations.md, errata (44)), a URDF measures it from the previous
 link. Every joint not in ``joints`` is locked at a given value by
 ``pinocchio.buildReducedModel``; a payload is a rigid inertia appended at a frame with
 ``Model.appendBodyToJoint``.

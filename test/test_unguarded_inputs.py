@@ -210,7 +210,7 @@ def test_every_numeric_option_has_a_bounded_type() -> None:
     ['replay', 'bag', '--start-offset', '1e300'],
     ['replay', 'bag', '--rate', 'inf'],
     ['replay', 'bag', '--rate', '0'],
-    ['replay', 'bag', '--clock', '1e5'],
+    ['replay', 'bag', '--clock', '1e6'],
     ['plot', 'bag', '--out', 'o', '--dpi', '100000'],
     ['run', '--graph-timeout', '-1'],
     ['run', '--graph-timeout', 'nan'],

@@ -128,8 +128,9 @@ DEFAULT_CLOCK_HZ = 40.0
 #: How long replay waits for subscribers before playing, and for acknowledgements (ms).
 DEFAULT_WAIT_FOR_SUBSCRIBERS_S = 5.0
 DEFAULT_WAIT_FOR_ALL_ACKED_MS = 5000
-#: ``--clock`` (0 = off) and ``--rate``: beyond these a playback starves or never ends.
-CLOCK_HZ = at.finite_float(0.0, 1000.0, unit='Hz; 0 = off')
+#: ``--clock`` (0 = off; late ticks are skipped, so even 1e5 Hz does not starve playback) and
+#: ``--rate``: beyond these a playback is meaningless or never ends.
+CLOCK_HZ = at.finite_float(0.0, 1e5, unit='Hz; 0 = off')
 REPLAY_RATE = at.finite_float(0.001, 1000.0, unit='x real time')
 #: ``plot --dpi``: 600 dpi draws a 6.4 x 4.8 in figure on 11 Mpx.
 PLOT_DPI = at.finite_float(10.0, 600.0, unit='dots per inch')

@@ -67,12 +67,19 @@ def test_bench_quick_json_has_every_key(tmp_path: Path) -> None:
     rt = result['realtime']
     assert set(rt) == {str(r) for r in REALTIME_RATES_HZ}
     assert all(set(rt[r]) == set(REALTIME_KEYS) for r in rt)
-    graph_values = [v for lay in lock.values() for v in lay.values()] + [
-        v for fig in rt.values() for v in fig.values()]
-    if not GRAPH_PRESENT:  # null is allowed only while the graph package is absent
+    # A figure is null only when the bench says why: the graph package is absent, or the
+    # quick bench's time budget ran out on a slow machine before that figure (its speed is
+    # not what this test is about).
+    skipped = [e for e in result['errors'] if 'out of time budget' in e]
+    graph_values = {f'lockstep {lay}/{ex}': v for lay, exs in lock.items()
+                    for ex, v in exs.items()}
+    graph_values.update({f'realtime {r} Hz': v for r, fig in rt.items() for v in fig.values()})
+    if not GRAPH_PRESENT:
         assert any('graph' in e for e in result['errors'])
     else:
-        assert all(v is not None for v in graph_values), result['errors']
+        null = {name for name, v in graph_values.items() if v is None}
+        unexplained = [n for n in null if not any(e.startswith(n) for e in skipped)]
+        assert not unexplained, (unexplained, result['errors'])
     assert result['machine']['cores'] >= 1
     if result['recorder_msgs_per_s'] is None:
         assert any('recorder' in e for e in result['errors'])

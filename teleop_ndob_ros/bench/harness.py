@@ -45,7 +45,8 @@ BENCH_KEYS = ('offline_steps_per_s', 'offline_steps_per_s_cpu', 'offline_naive_s
 SWEEP_SIZES = (1, 100, 1000)
 REALTIME_RATES_HZ = (500, 1000, 2000)
 REALTIME_KEYS = ('achieved_hz', 'period_p99_us', 'missed_pct', 'latency_p50_us',
-                 'latency_p99_us', 'cpu_pct_per_node', 'tracking_rms_rad')
+                 'latency_p99_us', 'cpu_pct_per_node', 'tracking_rms_rad', 'recorder_lost',
+                 'verdict')
 LOCKSTEP_LAYOUTS = ('multi_process', 'single_process')
 LOCKSTEP_EXECUTORS = ('single_threaded', 'events')
 
@@ -331,11 +332,27 @@ def _run_graph(*, timing: str, duration_s: float, rate_hz: float, single_process
     rig = resolve(load_config(None), 'paper', {'common': common})
     # A longer first-step allowance than the runner's default: on a loaded 2-core machine
     # five freshly started node processes can take more than 5 s to answer step 0.
+    # A realtime run that misses periods is what the bench measures, not a failed run: the
+    # verdict's share limits are off here (a dead node or a lost sample still fails it).
+    from ..graph.verdict import Thresholds
+
+    measure = Thresholds(min_samples_share=0.0, max_reject_share=1.0, max_stream_gap_s=3600.0)
     res = run_graph(rig, timing=timing, single_process=single_process, executor=executor,
-                    quiet=True, argv=['teleop-ndob', 'bench'], step_timeout_s=20.0)
-    if not res.ok:
+                    quiet=True, argv=['teleop-ndob', 'bench'], step_timeout_s=20.0,
+                    thresholds=measure)
+    if not res.ok and not _measured(res):
         raise RuntimeError(res.error or 'the run did not complete')
     return res
+
+
+def _measured(res: Any) -> bool:
+    """A realtime run that ran to its end but failed its verdict (periods missed, commands
+    short, samples lost): at that rate this machine does not keep up, which is what the
+    bench measures (``verdict`` and ``recorder_lost`` beside the timing). A run that did not
+    run (a node died, the graph never came up) is no measurement."""
+    v = res.verdict
+    return (res.timing == 'realtime' and bool(res.realtime) and v is not None
+            and not any(f.cause == 'run_error' for f in v.findings))
 
 
 def measure_lockstep(duration_s: float, errors: list[str],
@@ -374,6 +391,7 @@ def measure_realtime(duration_s: float, errors: list[str],
                 if 'error' in figures:
                     raise RuntimeError(figures['error'])
                 figures.setdefault('cpu_pct_per_node', dict(res.cpu_pct) or None)
+                figures['verdict'] = res.verdict.status if res.verdict is not None else None
                 if figures.get('tracking_rms_rad') is None and res.metrics:
                     figures['tracking_rms_rad'] = res.metrics.get('tracking_rms_rad')
                 out[str(r)] = {key: figures.get(key) for key in REALTIME_KEYS}

@@ -385,7 +385,11 @@ def _realtime_run_with_outsider(tmp_path: Path, **kw: Any) -> tuple[Any, np.ndar
 @pytest.mark.ros
 def test_realtime_an_outsiders_torque_is_never_applied(tmp_path: Path) -> None:
     res, effort, sent = _realtime_run_with_outsider(tmp_path)
-    assert res.ok, res.error
+    # The run is judged, loudly: the outsider's share of the commands is what it rejected.
+    assert res.verdict is not None and res.verdict.status != 'ok', res.error
+    found = [f for f in res.verdict.findings if f.cause == 'rejections']
+    assert any(f.node == 'slave_sim' and 'unauthenticated' in f.message for f in found), \
+        res.verdict.findings
     assert sent > 10 and len(effort) > 0, (sent, len(effort))
     assert not np.any(np.all(effort == [777.0, -777.0], axis=1))
     diag = _final_diagnostics(tmp_path / 'rt')

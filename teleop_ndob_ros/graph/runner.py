@@ -1173,11 +1173,14 @@ def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: Diag
     lockstep = c.timing == 'lockstep'
     period_ns = round(1e9 / c.rate_hz)
     planned = int(round(c.duration_s * 1e9 / period_ns)) + (1 if lockstep else 0)
-    ticks = diag.latest.get('ttc', {}).get('ticks', '')
-    if not lockstep and ticks.isdigit():
-        # Realtime: what the TTC's timer could command. Periods a busy machine missed are a
-        # rate problem, reported by the realtime figures (missed deadlines), not a short run.
-        planned = min(planned, int(ticks))
+    if not lockstep:
+        # Realtime: the TTC commands once per slave sample (docs/real-slave.md), so the plan
+        # is the slave's samples: a driver at its own rate, or a late one, is no short run,
+        # and periods a busy machine missed are a rate problem the realtime figures report.
+        # A slave stream that stopped is its own finding (slave_stopped).
+        state = recorder.counters().get('/' + topics.SLAVE_STATE.name)
+        if state is not None:
+            planned = min(planned, state.recorded)
     facts = RunFacts(
         timing=c.timing, planned_commands=planned,
         diagnostics=dict(diag.latest),

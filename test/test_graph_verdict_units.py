@@ -311,3 +311,25 @@ def test_diagnostics_of_a_restarted_node_add_up() -> None:
     tap(status(published_cmd='30', matched_cmd='1', period_p99_us='9.5'), 0)
     assert tap.latest['ttc'] == {'published.cmd': '2030', 'matched.cmd': '1',
                                  'period.p99_us': '9.5'}
+
+
+def test_a_restarted_nodes_topics_are_not_judged_for_recorder_loss() -> None:
+    # A restarted node counts from zero and publishes before the recorder matched it: its
+    # topics' loss is not judged (degraded, named), while another node's loss still fails.
+    from teleop_ndob_ros.graph.verdict import RunFacts, judge
+
+    diags = {'ndob': {'published.ndob/disturbance_estimate': '926'},
+             'ttc': {'published.slave/effort_controller/commands': '1000'}}
+    recorded = {'/ndob/disturbance_estimate': 895, '/slave/effort_controller/commands': 1000}
+    plain = judge(RunFacts(timing='lockstep', planned_commands=1000, diagnostics=diags,
+                           recorded=recorded))
+    assert plain.status == 'failed'
+    assert [f.cause for f in plain.findings if f.severity == 'failed'] == ['recorder_loss']
+    restarted = judge(RunFacts(timing='lockstep', planned_commands=1000, diagnostics=diags,
+                               recorded=recorded, restarted=frozenset({'ndob'})))
+    assert restarted.status == 'degraded', restarted.findings
+    assert any(f.cause == 'restarted' and f.node == 'ndob' for f in restarted.findings)
+    short = dict(recorded, **{'/slave/effort_controller/commands': 900})
+    other = judge(RunFacts(timing='lockstep', planned_commands=1000, diagnostics=diags,
+                           recorded=short, restarted=frozenset({'ndob'})))
+    assert other.status == 'failed'

@@ -1189,7 +1189,8 @@ def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: Diag
         end_ns=go_ns[1] if len(go_ns) > 1 else None,
         state_timeout_s=rig.ttc.state_timeout_s,
         interrupted=result.interrupted is not None,
-        watchdog_diagnostics=at_end if at_end else None)
+        watchdog_diagnostics=at_end if at_end else None,
+        restarted=frozenset(n for n, rc in result.node_exit_codes.items() if rc is not None))
     result.verdict = verdict = judge(facts, thresholds)
     for node, vals in facts.diagnostics.items():
         counts = {k: int(x) for k, x in vals.items()

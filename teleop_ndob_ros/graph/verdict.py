@@ -81,7 +81,8 @@ class Finding:
 
     :param severity: ``failed`` or ``degraded``.
     :param cause: a stable key (``run_error``, ``no_command``, ``slave_stopped``,
-        ``rejections``, ``short_run``, ``recorder_loss``, ``watchdog``, ``exceptions``).
+        ``rejections``, ``short_run``, ``recorder_loss``, ``watchdog``, ``exceptions``,
+        ``restarted``).
     :param message: one line naming the cause, the node and the figures.
     :param node: the node to blame, where there is one.
     """
@@ -199,6 +200,9 @@ class RunFacts:
     :param watchdog_diagnostics: the statuses to count watchdog trips from: those of the end
         of stepping, since stopping the nodes one by one can trip slave_sim's watchdog
         after the run (default: ``diagnostics``).
+    :param restarted: nodes whose process exited during the run (``--allow-restart``): a
+        restarted node counts its messages from zero and publishes before the recorder has
+        matched it, so its topics' recorder loss cannot be judged (a degraded finding says so).
     """
 
     timing: str
@@ -215,6 +219,7 @@ class RunFacts:
     state_timeout_s: float = 0.1
     interrupted: bool = False
     watchdog_diagnostics: Mapping[str, Mapping[str, str]] | None = None
+    restarted: frozenset[str] = frozenset()
 
 
 def _int(v: str | None) -> int:
@@ -237,12 +242,19 @@ def judge(facts: RunFacts, thresholds: Thresholds | None = None) -> Verdict:
     if facts.error:
         failed.append(Finding(FAILED, 'run_error', facts.error.split('\n', 1)[0]))
     published: dict[str, int] = {}
+    unjudged: set[str] = set()  # topics of restarted nodes: no loss judged
+    for node in sorted(facts.restarted):
+        degraded.append(Finding(DEGRADED, 'restarted',
+                                f'{node} exited during the run (--allow-restart): the '
+                                "recorder's loss on its topics is not judged", node))
     for node, vals in sorted(facts.diagnostics.items()):
         rej: dict[str, int] = {}
         for key, value in vals.items():
             if key.startswith('published.'):
                 topic = key[len('published.'):]
                 published[topic] = published.get(topic, 0) + _int(value)
+                if node in facts.restarted:
+                    unjudged.add(topic)
             elif key.startswith('rejected.'):
                 rej[key[len('rejected.'):]] = _int(value)
         if rej:
@@ -274,6 +286,8 @@ def judge(facts: RunFacts, thresholds: Thresholds | None = None) -> Verdict:
             f'{facts.planned_commands} commands ({100.0 * commands / facts.planned_commands:.1f}'
             f' %, expected at least {100.0 * th.min_samples_share:g} %)', facts.command_node))
     for topic, n_pub in sorted(published.items()):
+        if topic in unjudged:
+            continue
         n_rec = facts.recorded.get(_abs(topic))
         if n_rec is not None and n_rec < n_pub:
             v.recorder_loss[topic] = n_pub - n_rec

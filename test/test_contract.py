@@ -168,7 +168,9 @@ def test_killed_driver_fails_the_run_naming_the_slave_stream(tmp_path: Path,
     assert 'slave/joint_states' in ttc.get('not_commanding_because', ''), ttc
     # the verdict: the run fails and names the stream that stopped
     assert res.exit_code != 0, 'the run exited 0 after the slave driver died'
-    assert res.error is not None and 'slave/joint_states' in res.error, res.error
+    assert res.verdict is not None, res.error
+    failed = [f.message for f in res.verdict.findings if f.severity == 'failed']
+    assert any('slave/joint_states' in m for m in failed), (res.error, failed)
 
 
 def test_an_external_slave_starts_the_master_where_it_is_and_home_is_an_option() -> None:

@@ -81,10 +81,7 @@ def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> int:
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
-            try:
-                holder = int(path.read_text().strip() or 0)
-            except (OSError, ValueError):
-                holder = 0
+            holder = _holder(path)
             if holder and _alive(holder):
                 if holder in _ancestors(pid):
                     _write_lease(path, pid)
@@ -100,6 +97,14 @@ def acquire_id(domain_id: int, *, owner_pid: int | None = None) -> int:
             f.write(str(pid))
         return 0
     raise DomainBusyError(f'domain {domain_id}: could not take its lease in {path}')
+
+
+def _holder(path: Path) -> int:
+    """The pid in a lease file, 0 if it cannot be read."""
+    try:
+        return int(path.read_text().strip() or 0)
+    except (OSError, ValueError):
+        return 0
 
 
 def _write_lease(path: Path, pid: int) -> None:
@@ -145,10 +150,7 @@ def acquire(*, first: int = FIRST_ID, last: int = LAST_ID, owner_pid: int | None
             try:
                 fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
             except FileExistsError:
-                try:
-                    holder = int(path.read_text().strip() or 0)
-                except (OSError, ValueError):
-                    holder = 0
+                holder = _holder(path)
                 if holder and _alive(holder):
                     break
                 with contextlib.suppress(FileNotFoundError):

@@ -154,6 +154,8 @@ class RunResult:
     detect_s: float | None = None
     cpu_pct: dict[str, float] = field(default_factory=dict)
     recorder_wait_s: float = 0.0
+    #: nodes whose process exited while the run went on (``allow_restart``)
+    restarted: list[str] = field(default_factory=list)
     verdict: Verdict | None = None
     strict: bool = False
     slow_steps: int = 0
@@ -1190,7 +1192,7 @@ def _judge(result: RunResult, rig: RigParams, thresholds: Thresholds, diag: Diag
         state_timeout_s=rig.ttc.state_timeout_s,
         interrupted=result.interrupted is not None,
         watchdog_diagnostics=at_end if at_end else None,
-        restarted=frozenset(n for n, rc in result.node_exit_codes.items() if rc is not None))
+        restarted=frozenset(result.restarted))
     result.verdict = verdict = judge(facts, thresholds)
     for node, vals in facts.diagnostics.items():
         counts = {k: int(x) for k, x in vals.items()
@@ -1244,6 +1246,7 @@ def _check_nodes(procs: Sequence[NodeProcess], in_process: dict[str, Any], resul
         at = f' at sim t = {sim_t:.3f} s' if sim_t is not None else ' during start-up'
         msg = f'node {p.name} (pid {p.pid}) {exit_description(rc)}{at}'
         if allow_restart:
+            result.restarted.append(p.name)
             print(f'run: {msg}; --allow-restart: going on (restart it on domain '
                   f'{result.domain_id} with --params-file {result.params_file})',
                   file=sys.stderr, flush=True)

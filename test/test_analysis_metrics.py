@@ -278,16 +278,9 @@ def test_bag_without_the_true_disturbance_has_unknown_estimation_metrics(
     """A real slave records no `slave/disturbance`: tracking metrics are unchanged and the
     estimation metrics are None, not an error (`run --slave external`)."""
     _, _, full = short_run
-    cut = tmp_path / 'no_disturbance'
-    with BagReader(full) as src, BagWriter(cut) as dst:
-        kept = [t for t in src.topics if t.lstrip('/') != topics.DISTURBANCE.name]
-        for name in kept:
-            dst.add_topic(name, src.topics[name].type_name)
-        for m in src.messages(kept):
-            dst.write(m.topic, m.data, m.log_time_ns, m.publish_time_ns)
-        record = src.run_record()
-        assert record is not None
-        dst.add_run_record(record)
+    from test_analysis_real_slave import without_disturbance
+
+    cut = without_disturbance(full, tmp_path / 'no_disturbance', keep_topic=False)
     want, got = bag_metrics(full), bag_metrics(cut)
     for key in ('tracking_rms_rad', 'tracking_max_rad', 'tracking_norm_max_rad',
                 'bound_tracking_rad', 'samples'):

@@ -38,7 +38,7 @@ def sim_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Any, Path]:
                               scenario='paper')
 
 
-def _without_disturbance(src_bag: Path, out: Path, *, keep_topic: bool) -> Path:
+def without_disturbance(src_bag: Path, out: Path, *, keep_topic: bool) -> Path:
     """``src_bag`` with no ``slave/disturbance`` message; the topic itself kept (what the
     recorder writes for ``run --slave external``) or dropped (``ros2 bag record`` of a real
     robot)."""
@@ -59,7 +59,7 @@ def test_no_disturbance_metrics_are_tracking_with_estimation_unknown(
         sim_bag: tuple[Any, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str],
         keep_topic: bool) -> None:
     _, full = sim_bag
-    bag = _without_disturbance(full, tmp_path / 'real', keep_topic=keep_topic)
+    bag = without_disturbance(full, tmp_path / 'real', keep_topic=keep_topic)
     want, got = bag_metrics(full), bag_metrics(bag)
     for key in ('tracking_rms_rad', 'tracking_max_rad', 'tracking_norm_max_rad',
                 'bound_tracking_rad', 'bound_estimation', 'samples', 'commands', 'estimate',
@@ -86,7 +86,7 @@ def test_no_disturbance_plots_draw_the_estimate_alone(sim_bag: tuple[Any, Path],
                                                       capsys: pytest.CaptureFixture[str]
                                                       ) -> None:
     _, full = sim_bag
-    bag = _without_disturbance(full, tmp_path / 'real', keep_topic=True)
+    bag = without_disturbance(full, tmp_path / 'real', keep_topic=True)
     rc = cli.main(['plot', str(bag), '--out', str(tmp_path / 'figs')])
     out, err = capsys.readouterr()
     assert rc == 0, err
@@ -111,7 +111,7 @@ def test_run_metrics_of_an_external_slave_bag(sim_bag: tuple[Any, Path], tmp_pat
     """What ``run --slave external`` does after the run: its bag has the disturbance topic
     with no message; the run's metrics are computed, not an error."""
     rig, full = sim_bag
-    bag = _without_disturbance(full, tmp_path / 'ext', keep_topic=True)
+    bag = without_disturbance(full, tmp_path / 'ext', keep_topic=True)
     result = runner.RunResult(ok=True, timing='lockstep', single_process=False,
                               slave='external', master='sim', executor='events', domain_id=0)
     runner._analyse(result, bag, rig, None)

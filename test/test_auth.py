@@ -320,8 +320,12 @@ def test_outsiders_neither_steer_nor_clock_a_lockstep_run(tmp_path: Path) -> Non
         outsider.append(_Outsider(did))
         try:
             # a generous step timeout: the machine is shared, and a stall is not the point
+            # The outsider's share of the inputs depends on how fast the run steps (one burst
+            # per poll); the verdict's reject share is judged elsewhere, so it is lifted here.
+            from teleop_ndob_ros.graph.verdict import Thresholds
+
             res = run_graph(rig, domain_id=did, record_dir=bag, quiet=True, on_poll=on_poll,
-                            step_timeout_s=60.0)
+                            step_timeout_s=60.0, thresholds=Thresholds(max_reject_share=1.0))
         finally:
             outsider[0].close()
     assert res.ok, res.error

@@ -247,6 +247,13 @@ def node_params_yaml(rig: RigParams) -> dict[str, Any]:
     for name in NODE_NAMES:
         out[name] = {'ros__parameters': {k: v for k, v in to_flat(rig.node(name)).items()
                                          if v != []}}
+    if rig.master_sim.feedback.enabled:
+        # bilateral: the operator's impedance needs the master's model and start (its
+        # intended path, core/human.py), under master.* in human_force's own section
+        human = out['human_force']['ros__parameters']
+        human['impedance'] = True
+        human.update({f'master.{k}': v for k, v in to_flat(rig.master_sim).items()
+                      if v != [] and not k.startswith('feedback.')})
     return out
 
 

@@ -20,7 +20,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .core.human import HumanArmParams
 from .core.robot import TwoLinkParams
+from .core.tdpa import TDPA_MODES
 
 NODE_NAMES = ('human_force', 'master_sim', 'slave_sim', 'ndob', 'ttc', 'link')
 PROFILE_KINDS = ('paper', 'constant', 'step', 'sinusoid', 'chirp', 'noise')
@@ -141,6 +143,26 @@ class HumanForceParams:
     """``human_force``: the operator's force on the master end-effector."""
 
     force: ProfileParams = field(default_factory=lambda: ProfileParams(kind='paper'))
+    impedance: bool = _f(False, 'bilateral: the operator is an impedance about the path the '
+                         'force alone gives (publishes human/felt_torque); the params file '
+                         'sets it from master_sim.feedback.enabled')
+    hand: HumanArmParams = field(default_factory=HumanArmParams)
+
+
+@dataclass(frozen=True)
+class FeedbackParams:
+    """``master_sim.feedback.*``: the slave's estimate ``d̂`` reflected to the master,
+    ``τ_fb = K_f d̂`` (core/bilateral.py, docs/bilateral.md)."""
+
+    enabled: bool = _f(False, 'bilateral: the master feels K_f d_hat (ndob/disturbance_'
+                       'estimate) and the operator is an impedance (human_force.impedance)')
+    gain: float = _f(0.0, 'force-feedback gain K_f (N m on the master per N m of d_hat)',
+                     range=(0.0, 10.0), live=True)
+    delay_steps: int = _f(0, 'slave->master delay of d_hat, whole samples', range=(0, 10**7))
+    tdpa: str = _f('off', 'time-domain passivity control on the feedback channel, per joint',
+                   choices=TDPA_MODES)
+    space: str = _f('joint', "where d_hat is reflected: 'joint', or 'task' (through the "
+                    'Jacobians)', choices=('joint', 'task'))
 
 
 @dataclass(frozen=True)
@@ -163,6 +185,7 @@ class MasterSimParams:
                                        range=(-10.0, 10.0))
     home_speed_rad_s: float = _f(0.2, 'peak joint speed of the move home (rad/s)',
                                  range=(1e-3, 10.0))
+    feedback: FeedbackParams = field(default_factory=FeedbackParams)
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .core import profiles as pr
+from .core.bilateral import FeedbackSetup
 from .core.bounds import IssBounds, iss_bounds
 from .core.limits import JointLimits
 from .core.link import LinkSettings
@@ -208,7 +209,17 @@ def loop_setup(rig: RigParams, *, delay_steps: int = 0) -> LoopSetup:
         ttc_torque_limit_Nm=np.array(rig.ttc.torque_limit_Nm),
         delay_steps=delay_steps, max_state_norm=rig.ttc.max_state_norm,
         slave_limits=joint_limits(rig.ttc, rig.common.joints),
-        master_link=master_link_setup(rig))
+        master_link=master_link_setup(rig), feedback=feedback_setup(rig))
+
+
+def feedback_setup(rig: RigParams) -> FeedbackSetup | None:
+    """The force feedback of ``master_sim.feedback`` with the operator of
+    ``human_force.hand`` (None: unilateral, the paper's loop)."""
+    fb = rig.master_sim.feedback
+    if not fb.enabled:
+        return None
+    return FeedbackSetup(gain=fb.gain, delay_steps=fb.delay_steps, tdpa=fb.tdpa,
+                         space=fb.space, human=rig.human_force.hand)
 
 
 def joint_limits(ttc: Any, joints: tuple[str, ...]) -> JointLimits | None:

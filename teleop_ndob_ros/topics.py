@@ -105,6 +105,27 @@ LINK_DELIVERED = Topic(
     "lockstep: [samples delivered so far], one per step, after that step's deliveries")
 LINK_TOPICS: tuple[Topic, ...] = (LINK_MASTER_ACCEL, LINK_MASTER_STATE, LINK_DELIVERED)
 
+# Bilateral (docs/bilateral.md): the operator's reaction and the feedback channel's energy,
+# one message per sample, tagged with the master's sample stamp, per master joint.
+HUMAN_FELT = Topic(
+    'human/felt_torque', FLOAT64_ARRAY,
+    "bilateral: tau_felt = -tau_h, the operator impedance's reaction (N m); the master "
+    'applies tau_h over the next period')
+FEEDBACK_TORQUE = Topic(
+    'master/feedback_torque', FLOAT64_ARRAY,
+    'bilateral: tau_fb = K_f d_hat as applied on the master after TDPA (N m)')
+TDPA_ENERGY = Topic(
+    'master/feedback/energy', FLOAT64_ARRAY,
+    "bilateral: the passivity observer's energy W per port (J); zeros with tdpa off")
+TDPA_DAMPING = Topic(
+    'master/feedback/damping', FLOAT64_ARRAY,
+    'bilateral: the damping alpha the passivity controller added (N m s/rad)')
+TDPA_DISSIPATED = Topic(
+    'master/feedback/dissipated', FLOAT64_ARRAY,
+    'bilateral: the energy the passivity controller dissipated so far (J)')
+BILATERAL_TOPICS: tuple[Topic, ...] = (HUMAN_FELT, FEEDBACK_TORQUE, TDPA_ENERGY,
+                                       TDPA_DAMPING, TDPA_DISSIPATED)
+
 #: Topics the recorder records besides the graph's data: what changed during the run, and
-#: the link's slave-side topics (present only in a run with a link).
-RECORDED_EXTRA: tuple[Topic, ...] = (PARAMETER_EVENTS, *LINK_TOPICS)
+#: the link's slave-side topics and the bilateral ones (present only in such runs).
+RECORDED_EXTRA: tuple[Topic, ...] = (PARAMETER_EVENTS, *LINK_TOPICS, *BILATERAL_TOPICS)

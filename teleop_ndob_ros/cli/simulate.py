@@ -101,4 +101,5 @@ def bilateral_setup(setup: Any, args: argparse.Namespace) -> Any:
         raise CliError('--tdpa and --feedback-delay-steps act on the feedback channel: '
                        'expected --feedback-gain too')
     return dataclasses.replace(setup, observer=args.observer, estimate_used=used,
-                               momentum_gain=args.momentum_gain, feedback=fb)
+                               momentum_gain=args.momentum_gain,
+                               feedback=fb if fb is not None else setup.feedback)

@@ -26,6 +26,7 @@ transparency and energy signals (:attr:`log`).
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -105,15 +106,19 @@ class BilateralMaster:
     :param setup: gain, delay, TDPA, the operator.
     :param human: the operator's impedance about the intended path.
     :param n: joints; ``grid``: the run's samples.
+    :param human: None on a master that receives ``τ_h`` (the ROS graph's ``master_sim``,
+        which calls :meth:`feedback` only).
     """
 
     LOG_NAMES = ('tau_fb', 'tau_felt', 'energy_W', 'alpha', 'energy_dissipated')
 
-    def __init__(self, setup: FeedbackSetup, human: HumanArm, n: int, grid: SampleGrid, *,
-                 master: RobotModel | None = None, slave: RobotModel | None = None) -> None:
+    def __init__(self, setup: FeedbackSetup, human: HumanArm | None, n: int, grid: SampleGrid,
+                 *, master: RobotModel | None = None, slave: RobotModel | None = None,
+                 keep_log: bool = True) -> None:
         h_s = grid.h_s
         self.setup = setup
-        self.human = human
+        self._human = human
+        self.keep_log = keep_log  # the ROS master publishes each sample instead
         self.n = n
         self.h = h_s
         self.period_ns = grid.period_ns
@@ -131,8 +136,33 @@ class BilateralMaster:
         self._master, self._slave = master, slave
         self.log: dict[str, list[FloatArray]] = {k: [] for k in self.LOG_NAMES}
 
+    @property
+    def human(self) -> HumanArm:
+        """The operator's impedance (raises without one)."""
+        if self._human is None:
+            raise CoreError('this BilateralMaster has no operator model: expected '
+                            'feedback() only, or a HumanArm')
+        return self._human
+
     def torque_c(self, k: int, x_m: Vec, x_s: Vec, d_hat: Vec) -> Vec:
-        """The joint torque held on the master over ``[t_k, t_k+1]``, N m."""
+        """The joint torque held on the master over ``[t_k, t_k+1]``, N m: the operator's
+        impedance ``τ_h`` plus :meth:`feedback`'s ``τ_fb``."""
+        n = self.n
+        tau_fb = self.feedback(k, x_m, x_s, d_hat)
+        tau_h, _ = self.human.torque_c(k, x_m[:n], x_m[n:])
+        self.log['tau_felt'].append(-join(tau_h))
+        return self.combine(tau_h, tau_fb)
+
+    @staticmethod
+    def combine(tau_h: Vec, tau_fb: FloatArray) -> Vec:
+        """``τ_h + τ_fb``, the master's extra joint torque, as the loop holds it, N m (the
+        ROS master adds the operator's ``τ_h`` it receives the same way)."""
+        return tuple([a + float(b) for a, b in zip(tau_h, tau_fb)])
+
+    def feedback(self, k: int, x_m: Vec, x_s: Vec, d_hat: Vec) -> FloatArray:
+        """``τ_fb`` at sample ``k``: ``d̂_k`` (with the slave state ``x_s``) sent over the
+        slave→master path, what has arrived scaled by ``K_f``, passed through the passivity
+        controller; records ``τ_fb`` and the TDPA energies (:attr:`log`), N m."""
         n, K_f = self.n, self.setup.gain
         qd_m = np.array(x_m[n:], dtype=float)
         dh = np.array(d_hat, dtype=float)
@@ -149,15 +179,28 @@ class BilateralMaster:
         tau_fb = K_f * arrived
         if self.tdpa is not None:
             tau_fb = self.tdpa.step(tau_fb, qd_m, e_arrived)
-        tau_h, _ = self.human.torque_c(k, x_m[:n], x_m[n:])
-        lg = self.log
-        lg['tau_fb'].append(tau_fb)
-        lg['tau_felt'].append(-join(tau_h))
+        if self.keep_log:
+            lg = self.log
+            pc = self.tdpa
+            lg['tau_fb'].append(tau_fb)
+            lg['energy_W'].append(np.zeros(n) if pc is None else pc.W.copy())
+            lg['alpha'].append(np.zeros(n) if pc is None else pc.alpha.copy())
+            lg['energy_dissipated'].append(np.zeros(n) if pc is None else pc.E_pc.copy())
+        return tau_fb  # type: ignore[no-any-return]
+
+    def energies(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(W, α, E_PC)`` per joint after the last :meth:`feedback`: the observed energy
+        (J), the damping added (N m s/rad) and the energy dissipated so far (J); zeros
+        without TDPA."""
         pc = self.tdpa
-        lg['energy_W'].append(np.zeros(n) if pc is None else pc.W.copy())
-        lg['alpha'].append(np.zeros(n) if pc is None else pc.alpha.copy())
-        lg['energy_dissipated'].append(np.zeros(n) if pc is None else pc.E_pc.copy())
-        return tuple([a + float(b) for a, b in zip(tau_h, tau_fb)])
+        if pc is None:
+            z = np.zeros(self.n)
+            return z, z, z
+        return pc.W.copy(), pc.alpha.copy(), pc.E_pc.copy()
+
+    def set_gain(self, gain: float) -> None:
+        """A new ``K_f`` from the next sample on (validated as :class:`FeedbackSetup`'s)."""
+        self.setup = dataclasses.replace(self.setup, gain=float(gain))
 
     def _send_and_receive(self, k: int, packet: tuple[FloatArray, FloatArray]
                           ) -> tuple[FloatArray, FloatArray]:

@@ -38,6 +38,11 @@ def requirements(rig: RigParams, *, slave: str, master: str, nodes: Sequence[str
     if 'master_sim' in nodes:
         add('master_sim', 'sub', t.HUMAN_FORCE)
         add('master_sim', 'pub', t.MASTER_ACCEL, t.MASTER_STATE)
+    if rig.master_sim.feedback.enabled and 'master_sim' in nodes:  # docs/bilateral.md
+        add('human_force', 'sub', t.MASTER_STATE)
+        add('human_force', 'pub', t.HUMAN_FELT)
+        add('master_sim', 'sub', t.DISTURBANCE_ESTIMATE, t.SLAVE_STATE, t.HUMAN_FELT)
+        add('master_sim', 'pub', *(x for x in t.BILATERAL_TOPICS if x is not t.HUMAN_FELT))
     if master != 'sim':
         add('master_replay', 'pub', t.MASTER_ACCEL, t.MASTER_STATE)
     if 'slave_sim' in nodes:

@@ -16,6 +16,20 @@ the TTC's first command is no jump. With ``home`` (``run --home``) the master fi
 the slave from there to ``home_q_rad`` along :class:`~teleop_ndob_ros.core.homing.HomingMove`
 (peak speed ``home_speed_rad_s``, the human force ignored, effort 0), then starts
 tele-operation at rest at the home pose.
+
+Bilateral (``feedback.enabled``, docs/bilateral.md): the master also gets the joint torque
+``τ_h + τ_fb`` held over each period, as
+:func:`~teleop_ndob_ros.core.simulation.run_loop` applies it: ``τ_h`` the operator's
+impedance (``human/felt_torque`` = ``-τ_h`` from ``human_force``), ``τ_fb`` from
+:meth:`~teleop_ndob_ros.core.bilateral.BilateralMaster.feedback` on the slave's estimate
+``ndob/disturbance_estimate`` and state ``slave/joint_states`` (the loopback path, delayed
+``feedback.delay_steps`` samples; TDPA per joint on the master side). Lockstep, sample k:
+the state at ``t_k`` is published as soon as the arm is there (it does not depend on the
+torques of sample k); once ``-τ_h,k``, ``d̂_k`` and the slave's sample k are in, ``q̈_m,k``
+follows on ``master/joint_accelerations`` (the ttc pairs the two by count), with ``τ_fb``
+and the TDPA's ``W``, ``α``, dissipated energy on their topics (topics.BILATERAL_TOPICS).
+Realtime: each tick uses the newest of each (zero before the first). ``feedback.gain`` is
+live.
 """
 
 from __future__ import annotations
@@ -23,16 +37,18 @@ from __future__ import annotations
 import math
 import sys
 import time
+from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import topics
-from ..core.errors import DivergenceError
+from ..core.bilateral import BilateralMaster, FeedbackSetup
+from ..core.errors import CoreError, DivergenceError
 from ..core.homing import HomingMove
 from ..core.plant import SimulatedArm
-from ..params import MasterSimParams
+from ..params import MasterSimParams, ParamError
 from ..scenario import node_model, task_dim
 from .auth import NodeAuth
 from .base import RigNode, run_node
@@ -40,11 +56,18 @@ from .convert import (
     Float64ArrayWriter,
     JointStateReader,
     JointStateWriter,
+    StampCheck,
     parse_float64_array,
+    parse_float64_multiarray,
     parse_joint_state,
     vector,
 )
 from .qos import pub_qos, sub_qos
+
+#: the rig's publishers of the bilateral inputs (an outsider's message is rejected)
+OBSERVERS = ('ndob',)
+SLAVES = ('slave_sim',)
+HUMANS = ('human_force',)
 
 
 class MasterSimNode(RigNode):
@@ -88,6 +111,9 @@ class MasterSimNode(RigNode):
                                  self.guarded(topics.HUMAN_FORCE.name, self._on_force),
                                  sub_qos(topics.HUMAN_FORCE), raw=True)
         self._slave_sub = None
+        self.bilateral: BilateralMaster | None = None
+        if p.feedback.enabled:
+            self._init_feedback(self.arm.model)
         if self.phase == 'waiting':
             self._slave_reader = JointStateReader(self.common.joints,
                                                   required=('position', 'velocity'))
@@ -95,6 +121,103 @@ class MasterSimNode(RigNode):
                 JointState, topics.SLAVE_STATE.name,
                 self.guarded(topics.SLAVE_STATE.name, self._on_slave_state),
                 sub_qos(topics.SLAVE_STATE), raw=True)
+
+    # -- bilateral -----------------------------------------------------------------------
+    def _init_feedback(self, model: Any) -> None:
+        p = self.params
+        fb = p.feedback
+        if p.start_from_slave or p.home:
+            raise ParamError(f'{self.get_name()}.feedback.enabled: the operator model holds '
+                             'the path from q0_rad; expected neither start_from_slave nor '
+                             'home with force feedback')
+        try:
+            setup = FeedbackSetup(gain=fb.gain, delay_steps=fb.delay_steps, tdpa=fb.tdpa,
+                                  space=fb.space)
+        except CoreError as exc:
+            raise ParamError(f'{self.get_name()}.feedback: {exc}') from None
+        # the arms are kinematically identical: the slave's Jacobian (task space) is the
+        # master model's; the record goes to the topics, not to a log
+        self.bilateral = BilateralMaster(setup, None, self.n, self.grid, master=model,
+                                         slave=model, keep_log=False)
+        self._fb_k = 0  # realtime: ticks with feedback so far
+        #: newest inputs, (stamp, values): d̂ and the slave state (Vec), -τ_h (array)
+        self._est: tuple[int, tuple[float, ...]] | None = None
+        self._slave_x: tuple[int, tuple[float, ...]] | None = None
+        self._felt: tuple[int, np.ndarray] | None = None
+        self._fb_pending: tuple[int, float, int, np.ndarray] | None = None  # k, t, stamp, F
+        self._est_reader = JointStateReader(self.common.joints, required=('effort',))
+        self._fbs_reader = JointStateReader(self.common.joints,
+                                            required=('position', 'velocity'))
+        self._est_stamps, self._fbs_stamps = StampCheck(), StampCheck()
+        self._est_auth = self.auth.verifier(topics.DISTURBANCE_ESTIMATE.name)
+        self._fbs_auth = self.auth.verifier(topics.SLAVE_STATE.name)
+        self._felt_auth = self.auth.verifier(topics.HUMAN_FELT.name)
+        self._fb_pubs = {t.name: self.create_publisher(Float64MultiArray, t.name, pub_qos(t))
+                         for t in topics.BILATERAL_TOPICS if t is not topics.HUMAN_FELT}
+        self._fb_out = Float64ArrayWriter(Float64MultiArray, self.n, MultiArrayDimension)
+        for topic, msg_type, fn in (
+                (topics.DISTURBANCE_ESTIMATE, JointState, self._on_estimate),
+                (topics.SLAVE_STATE, JointState, self._on_feedback_slave),
+                (topics.HUMAN_FELT, Float64MultiArray, self._on_felt)):
+            self.create_subscription(msg_type, topic.name, self.guarded(topic.name, fn),
+                                     self.auth.qos(topic, lockstep=self.lockstep), raw=True)
+
+    def _on_estimate(self, data: bytes) -> None:
+        stamp, _, _, d_hat = self.take_joint_state(data, self._est_reader, self._est_stamps,
+                                                   self._est_auth, OBSERVERS)
+        assert d_hat is not None
+        self._est = (stamp, tuple(d_hat.tolist()))
+        self._try_feedback()
+
+    def _on_feedback_slave(self, data: bytes) -> None:
+        stamp, q, qd, _ = self.take_joint_state(data, self._fbs_reader, self._fbs_stamps,
+                                                self._fbs_auth, SLAVES)
+        assert q is not None and qd is not None
+        self._slave_x = (stamp, tuple(q.tolist() + qd.tolist()))
+        self._try_feedback()
+
+    def _on_felt(self, data: bytes) -> None:
+        labels, raw = parse_float64_multiarray(data)
+        stamp = self.auth.check_array(self._felt_auth, labels, raw, HUMANS)
+        felt = vector(raw, self.n, 'data')
+        self._felt_auth.accept(stamp)
+        # untagged (no run key): the sample just published, the one it answers
+        self._felt = (stamp if stamp is not None else (self.last_ns or 0), felt)
+        self._try_feedback()
+
+    def _try_feedback(self) -> None:
+        """Lockstep: sample k's acceleration once its three bilateral inputs are in."""
+        pend = self._fb_pending
+        if pend is None:
+            return
+        k, t, stamp, force = pend
+        ins = (self._est, self._slave_x, self._felt)
+        if any(x is None or x[0] != stamp for x in ins):
+            return
+        self._fb_pending = None
+        self._apply_feedback(k)
+        self._publish_accel(stamp, self.arm.acceleration(t, force), t)
+        self.step_done()
+
+    def _apply_feedback(self, k: int) -> None:
+        """Set the joint torque ``τ_h + τ_fb`` held from now on, and publish ``τ_fb`` and the
+        TDPA energies (core/bilateral.py, the loop's own calls)."""
+        bil = self.bilateral
+        assert bil is not None
+        n = self.n
+        zero = (0.0,) * n
+        d_hat = zero if self._est is None else self._est[1]
+        x_s = zero * 2 if self._slave_x is None else self._slave_x[1]
+        tau_h = zero if self._felt is None else tuple((-self._felt[1]).tolist())
+        tau_fb = bil.feedback(k, self.arm.xc, x_s, d_hat)
+        self.arm.joint_torque_c = bil.combine(tau_h, tau_fb)
+        stamp = self.stamp_of(k) if self.lockstep else (self.last_ns or 0)
+        W, alpha, e_pc = bil.energies()
+        for topic, values in ((topics.FEEDBACK_TORQUE, tau_fb), (topics.TDPA_ENERGY, W),
+                              (topics.TDPA_DAMPING, alpha), (topics.TDPA_DISSIPATED, e_pc)):
+            msg = self._fb_out.write(np.asarray(values, dtype=float))
+            self.auth.tag_array(topic.name, self._fb_out, stamp)
+            self._fb_pubs[topic.name].publish(msg)
 
     # -- the slave's first sample ----------------------------------------------------------
     def _on_slave_state(self, data: bytes) -> None:
@@ -129,7 +252,8 @@ class MasterSimNode(RigNode):
                 self._pending_force = force  # advanced once the slave's first sample came
                 return
             self._advance_k(0 if self.k is None else self.k + 1, force)
-            self.step_done()
+            if self.bilateral is None:
+                self.step_done()  # bilateral: once the acceleration is out (_try_feedback)
         else:
             self._force_latest = force
             self._force_arrival_ns = time.monotonic_ns()
@@ -144,7 +268,13 @@ class MasterSimNode(RigNode):
             if self.k is not None and self._force_prev is not None:
                 h_s = self.grid.t_of(k - self.k)
                 self.arm.step(self.t_of(self.k), self._force_prev, h_s, force)
-            self._publish(t, self.stamp_of(k), force)
+            if self.bilateral is not None:  # the state now, the acceleration with sample
+                stamp = self.stamp_of(k)    # k's torques (_try_feedback)
+                self._publish_state_only(stamp, self.arm.input_torque(force), t)
+                self._fb_pending = (k, t, stamp, force)
+                self._try_feedback()
+            else:
+                self._publish(t, self.stamp_of(k), force)
         self._force_prev = force
         self.k = k
 
@@ -164,6 +294,9 @@ class MasterSimNode(RigNode):
             last = self.last_ns
             if last is not None and self._force_prev is not None:
                 self._integrate(self.t_at(last), (stamp_ns - last) / 1e9, force)
+            if self.bilateral is not None:  # the newest inputs, held until the next tick
+                self._apply_feedback(self._fb_k)
+                self._fb_k += 1
             self._publish(t, stamp_ns, force)
         self._force_prev = force
 
@@ -195,6 +328,10 @@ class MasterSimNode(RigNode):
 
     def _publish_state(self, stamp_ns: int, qdd: np.ndarray, effort: np.ndarray,
                        t: float) -> None:
+        self._publish_accel(stamp_ns, qdd, t)
+        self._publish_state_only(stamp_ns, effort, t)
+
+    def _publish_accel(self, stamp_ns: int, qdd: np.ndarray, t: float) -> None:
         x = self.arm.x
         if not math.isfinite(float(x @ x + qdd @ qdd)):  # NaN/inf (or overflow) anywhere
             raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: x = '
@@ -202,17 +339,38 @@ class MasterSimNode(RigNode):
         acc = self._acc_out.write(qdd)
         self.auth.tag_array(topics.MASTER_ACCEL.name, self._acc_out, stamp_ns)
         self._acc_pub.publish(acc)
+
+    def _publish_state_only(self, stamp_ns: int, effort: np.ndarray, t: float) -> None:
+        x = self.arm.x
+        if not math.isfinite(float(x @ x)):
+            raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: x = '
+                                  f'{self.arm.x.tolist()}')
         state = self._state_out.write(stamp_ns, self.arm.q, self.arm.qd, effort)
         self.auth.tag_joint_state(topics.MASTER_STATE.name, self._state_out, stamp_ns)
         self._state_pub.publish(state)
         self.last_ns = stamp_ns
         self.published += 1
 
+    def check_live_params(self, values: dict[str, Any]) -> None:
+        if 'feedback.gain' in values:
+            if self.bilateral is None:
+                raise ParamError(f'{self.get_name()}.feedback.gain = {values["feedback.gain"]}: '
+                                 'no force feedback in this run (feedback.enabled is false)')
+            # FeedbackSetup's own check (OutOfRangeError naming K_f and the range)
+            FeedbackSetup(gain=values['feedback.gain'])
+
+    def apply_live_params(self, values: dict[str, Any]) -> None:
+        if 'feedback.gain' in values and self.bilateral is not None:
+            self.bilateral.set_gain(values['feedback.gain'])
+
     def diagnostic_values(self) -> dict[str, str]:
         out = {'sample': str(self.k), 'phase': self.phase,
                'published': str(self.published), **self.auth.diagnostic_values()}
         if self.homing is not None:
             out['homing_duration_s'] = f'{self.homing.duration_s:.3f}'
+        if self.bilateral is not None:
+            out['feedback_gain'] = repr(self.bilateral.setup.gain)
+        out.update({f'rejected_live.{k}': str(v) for k, v in self.live_rejected.items()})
         return out
 
 

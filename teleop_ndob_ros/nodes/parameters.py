@@ -26,7 +26,15 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from ..core.errors import CoreError
-from ..params import FieldSpec, ParamError, apply_flat, flat_fields, free_sizes, from_flat
+from ..params import (
+    FieldSpec,
+    ParamError,
+    apply_flat,
+    check_value,
+    flat_fields,
+    free_sizes,
+    from_flat,
+)
 from .convert import BadInputError
 
 _SCALAR_TYPES = {float: ParameterType.PARAMETER_DOUBLE, int: ParameterType.PARAMETER_INTEGER,
@@ -133,9 +141,31 @@ class LiveParameters(Node):
     def watch_live_params(self, params_type: type) -> None:
         """Validate and apply live updates of ``params_type``'s ``live`` fields."""
         self._live_specs = {s.name: s for s in flat_fields(params_type) if s.live}
+        #: rejected live updates per parameter name (out of range, or refused by the node)
+        self.live_rejected: dict[str, int] = {}
         if self._live_specs:
+            self.add_pre_set_parameters_callback(self._screen_parameters)
             self.add_on_set_parameters_callback(self._on_set_parameters)
             self.add_post_set_parameters_callback(self._on_parameters_set)
+
+    def _count_rejected(self, names: Any, message: str) -> None:
+        for name in names:
+            self.live_rejected[name] = self.live_rejected.get(name, 0) + 1
+        self.get_logger().warning(f'rejected live update: {message}')  # type: ignore[no-untyped-call]
+
+    def _screen_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        # rclpy applies the descriptors' ranges before the on_set callbacks, so a value out
+        # of range never reaches _on_set_parameters: name it and count it here (rclpy then
+        # refuses it with its own reason); the list passes unchanged.
+        for p in params:
+            spec = self._live_specs.get(p.name)
+            if spec is None:
+                continue
+            try:
+                check_value(spec, plain(p.value), f'{self.get_name()}.')
+            except ParamError as exc:
+                self._count_rejected((p.name,), str(exc))
+        return params
 
     def _live_values(self, params: list[Parameter]) -> dict[str, Any]:
         return {p.name: plain(p.value) for p in params if p.name in self._live_specs}
@@ -147,8 +177,7 @@ class LiveParameters(Node):
         try:
             self.check_live_params(live)
         except (CoreError, ParamError, BadInputError) as exc:
-            self.get_logger().warning(  # type: ignore[no-untyped-call]
-                f'rejected live update {live}: {exc}')
+            self._count_rejected(live, f'{live}: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
         except Exception as exc:
             return SetParametersResult(successful=False,

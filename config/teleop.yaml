@@ -17,6 +17,9 @@
 human_force:
   ros__parameters:
     force.kind: paper            # eq. (45): F_H = [0.2 cos(0.5 t), 2 sin(0.5 t)] N
+    impedance: false             # bilateral: set from master_sim.feedback.enabled
+    hand.stiffness_N_per_m: 300.0   # K_h, a relaxed grip (Tsuji et al. 1995)
+    hand.damping_Ns_per_m: 10.0     # B_h (Tsuji et al. 1995; Gomi & Osu 1998)
 
 master_sim:
   ros__parameters:
@@ -37,6 +40,11 @@ master_sim:
     home: false                  # run --home: move the slave home first
     home_q_rad: [0.0, 1.5707963267948966]
     home_speed_rad_s: 0.2
+    feedback.enabled: false      # bilateral (docs/bilateral.md): the master feels K_f d_hat
+    feedback.gain: 0.0           # K_f, live
+    feedback.delay_steps: 0      # slave->master delay of d_hat (samples)
+    feedback.tdpa: "off"         # off, one_port, two_port
+    feedback.space: joint        # joint, or task (through the Jacobians)
 
 slave_sim:
   ros__parameters:

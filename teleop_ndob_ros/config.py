@@ -248,18 +248,20 @@ def node_params_yaml(rig: RigParams) -> dict[str, Any]:
         out[name] = {'ros__parameters': {k: v for k, v in to_flat(rig.node(name)).items()
                                          if v != []}}
     if rig.master_sim.feedback.enabled:
-        # bilateral: the operator's impedance needs the master's model and start (its
-        # intended path, core/human.py), under master.* in human_force's own section
-        human = out['human_force']['ros__parameters']
-        human['impedance'] = True
-        human.update({f'master.{k}': v for k, v in to_flat(rig.master_sim).items()
-                      if v != [] and not k.startswith('feedback.')})
+        out['human_force']['ros__parameters']['impedance'] = True
     return out
 
 
 def write_params_file(rig: RigParams, path: Path) -> Path:
-    """Write :func:`node_params_yaml` to ``path`` for ``--params-file``."""
-    path.write_text(yaml.safe_dump(node_params_yaml(rig), sort_keys=False))
+    """Write :func:`node_params_yaml` to ``path`` for ``--params-file``; bilateral: with
+    the master's model and start under ``master.*`` in ``human_force``'s section (the
+    operator's intended path, core/human.py, is the master's own)."""
+    out = node_params_yaml(rig)
+    if rig.master_sim.feedback.enabled:
+        out['human_force']['ros__parameters'].update(
+            {f'master.{k}': v for k, v in to_flat(rig.master_sim).items()
+             if v != [] and not k.startswith('feedback.')})
+    path.write_text(yaml.safe_dump(out, sort_keys=False))
     return path
 
 

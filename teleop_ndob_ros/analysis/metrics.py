@@ -100,6 +100,11 @@ def bag_metrics(bag: BagReader | str | os.PathLike[str], *, t_from_s: float | No
         link = bag_link_metrics(reader, t_from_s=m['t_from_s'])
         if link is not None:
             m['link'] = link
+        from .bilateral_bag import bag_bilateral_metrics  # force feedback (docs/bilateral.md)
+
+        felt = bag_bilateral_metrics(reader, run, t_from_s=m['t_from_s'])
+        if felt is not None:
+            m['transparency'] = felt
         return m
     finally:
         if reader is not bag:

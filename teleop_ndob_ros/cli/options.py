@@ -9,7 +9,8 @@ from typing import Any
 
 from .. import argtypes as at
 from ..config import load_config, resolve, sample_grid
-from ..params import CommonParams, RigParams, flat_fields
+from ..core.tdpa import TDPA_MODES
+from ..params import CommonParams, FeedbackParams, RigParams, flat_fields
 from .errors import CliError
 from .output import eprint
 
@@ -39,6 +40,41 @@ def add_run_options(p: argparse.ArgumentParser, *, rate: bool = True) -> None:
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
 
 
+def _feedback_range(name: str) -> tuple[float, float]:
+    spec = {s.name: s for s in flat_fields(FeedbackParams)}[name]
+    assert spec.range is not None
+    return spec.range
+
+
+def add_feedback_options(g: argparse._ArgumentGroup | argparse.ArgumentParser) -> None:
+    """``--feedback-gain --feedback-delay-steps --feedback-space --tdpa`` (``simulate`` and
+    ``run``): ``master_sim.feedback.*`` (docs/bilateral.md)."""
+    lo, hi = _feedback_range('gain')
+    g.add_argument('--feedback-gain', type=at.finite_float(lo, hi), default=None,
+                   metavar='K_F', help='reflect K_f d̂ to the master, with the operator '
+                   "modelled as an impedance (0: the model alone, bit for bit today's loop)")
+    g.add_argument('--feedback-delay-steps', type=at.bounded_int(0, at.MAX_STEPS), default=0,
+                   metavar='N', help='slave→master delay of d̂, whole samples')
+    g.add_argument('--feedback-space', choices=('joint', 'task'), default='joint',
+                   help='reflect d̂ per joint, or as the tip force through the Jacobians')
+    g.add_argument('--tdpa', choices=TDPA_MODES, default='off',
+                   help='time-domain passivity control on the feedback channel')
+
+
+def feedback_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``master_sim`` overrides of :func:`add_feedback_options`' flags ({} without
+    ``--feedback-gain``)."""
+    gain = getattr(args, 'feedback_gain', None)
+    if gain is None:
+        if getattr(args, 'tdpa', 'off') != 'off' or getattr(args, 'feedback_delay_steps', 0):
+            raise CliError('--tdpa and --feedback-delay-steps act on the feedback channel: '
+                           'expected --feedback-gain too')
+        return {}
+    return {'feedback.enabled': True, 'feedback.gain': gain,
+            'feedback.delay_steps': args.feedback_delay_steps, 'feedback.tdpa': args.tdpa,
+            'feedback.space': args.feedback_space}
+
+
 def rig_from_args(args: argparse.Namespace) -> RigParams:
     """Resolve config + scenario + flags into the run's complete parameter set."""
     common: dict[str, Any] = {}
@@ -53,6 +89,8 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
     overrides: dict[str, dict[str, Any]] = {'common': common}
     if getattr(args, 'no_ndob', False):
         overrides['ttc'] = {'use_observer': False}
+    if feedback := feedback_overrides(args):
+        overrides['master_sim'] = feedback
     cfg = load_config(args.config)
     if 'duration_s' in common and 't_from_s' not in common:
         # The file's t_from_s is for its own duration: a shorter run keeps its second half.

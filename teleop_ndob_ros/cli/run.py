@@ -16,7 +16,7 @@ from ..graph.options import EXECUTORS, GRAPH_TIMEOUT_S, SLAVES, STEP_TIMEOUT_S
 from ..graph.verdict import Thresholds
 from ..params import TIMING_MODES
 from .errors import CliError
-from .options import add_run_options, rig_from_args
+from .options import add_feedback_options, add_run_options, rig_from_args
 from .output import eprint, format_metrics_table
 
 _TH = Thresholds()
@@ -29,6 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--timing', choices=TIMING_MODES,
                    help='lockstep: deterministic, /clock advances when the step command '
                    'arrived (default from the config); realtime: every node on its own timer')
+    add_feedback_options(p.add_argument_group('bilateral (docs/bilateral.md)'))
     p.add_argument('--slave', choices=SLAVES, default='sim',
                    help='sim: slave_sim; external: a ros2_control driver on the same domain '
                    'publishing slave/joint_states and taking slave/effort_controller/commands')

@@ -10,7 +10,7 @@ from typing import Any
 from .. import argtypes as at
 from .errors import CliError
 from .link import add_link_options
-from .options import add_run_options, rig_from_args
+from .options import add_feedback_options, add_run_options, rig_from_args
 from .output import emit, eprint
 
 
@@ -23,15 +23,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help='hold each command back N samples (models graph latency)')
     add_link_options(p)  # the master across a link (docs/network.md)
     b = p.add_argument_group('bilateral (docs/bilateral.md)')
-    b.add_argument('--feedback-gain', type=at.finite_float(0.0, 10.0), default=None,
-                   metavar='K_F', help='reflect K_f d̂ to the master, with the operator '
-                   "modelled as an impedance (0: the model alone, bit for bit today's loop)")
-    b.add_argument('--feedback-delay-steps', type=at.bounded_int(0, at.MAX_STEPS), default=0,
-                   metavar='N', help='slave→master delay of d̂, whole samples')
-    b.add_argument('--feedback-space', choices=('joint', 'task'), default='joint',
-                   help='reflect d̂ per joint, or as the tip force through the Jacobians')
-    b.add_argument('--tdpa', choices=('off', 'one_port', 'two_port'), default='off',
-                   help='time-domain passivity control on the feedback channel')
+    add_feedback_options(b)
     b.add_argument('--observer', choices=('ndob', 'momentum', 'both'), default='ndob',
                    help='which observers run on the slave')
     b.add_argument('--estimate-used', choices=('ndob', 'momentum'), default=None,

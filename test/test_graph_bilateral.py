@@ -1,0 +1,168 @@
+"""Bilateral tele-operation in the ROS graph (docs/bilateral.md, "In the ROS graph"): the
+lockstep graph with force feedback equals the offline loop (``simulate_discrete``, the same
+core objects) with and without TDPA and with a feedback delay; with ``K_f = 0`` the graph
+records what the unilateral graph records, bit for bit; the bag carries the felt torque and
+the feedback channel's energy, and ``metrics`` reports transparency from it; a bad ``K_f``
+set live is refused, named and counted."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from _ros_helpers import make_node, rig_for
+from rclpy.parameter import Parameter
+
+from teleop_ndob_ros import topics
+from teleop_ndob_ros.analysis.metrics import bag_metrics
+from teleop_ndob_ros.bag import BagReader
+from teleop_ndob_ros.core.simulation import SimResult, simulate_discrete
+from teleop_ndob_ros.domains import leased_domain
+from teleop_ndob_ros.graph.result import RunResult
+from teleop_ndob_ros.graph.runner import run_graph
+from teleop_ndob_ros.nodes.master_sim import MasterSimNode
+from teleop_ndob_ros.params import RigParams
+from teleop_ndob_ros.scenario import loop_setup
+
+pytestmark = pytest.mark.ros
+
+DURATION_S = 1.0
+TOL = 1e-9
+#: the run's data topics (diagnostics carry wall-clock timing)
+DATA_TOPICS = [t.name for t in (*topics.GRAPH_TOPICS, *topics.BILATERAL_TOPICS)
+               if t is not topics.DIAGNOSTICS]
+_TAG = re.compile(rb'(tg1:(?:[0-9]{20}:)?)[0-9a-f]{32}')  # the per-run key's digest
+
+
+def _rig(duration_s: float = DURATION_S, **feedback: Any) -> RigParams:
+    fb = {f'feedback.{k}': v for k, v in feedback.items()}
+    over: dict[str, Any] = {'common': {'duration_s': duration_s, 't_from_s': duration_s / 2,
+                                       'timing': 'lockstep'}}
+    if fb:
+        over['master_sim'] = {'feedback.enabled': True, **fb}
+    return rig_for(**over)
+
+
+def _run(rig: RigParams, bag: Path, *, single: bool) -> RunResult:
+    with leased_domain() as did:
+        res = run_graph(rig, domain_id=did, record_dir=bag, quiet=True, single_process=single)
+    assert res.ok, res.error
+    return res
+
+
+def _check_against_offline(bag: Path, off: SimResult) -> None:
+    n = len(off.t)
+    with BagReader(bag) as r:
+        assert not r.incomplete
+        for topic, want in (('master/joint_states', off.q_m), ('slave/joint_states', off.q)):
+            got = r.joint_states(topic).position
+            assert got.shape == (n, 2), topic
+            err = float(np.max(np.abs(got - want)))
+            assert err <= TOL, f'{topic}: max |dq| = {err:.3e} rad'
+        for topic, key in ((topics.FEEDBACK_TORQUE, 'tau_fb'), (topics.HUMAN_FELT, 'tau_felt'),
+                           (topics.TDPA_ENERGY, 'energy_W'), (topics.TDPA_DAMPING, 'alpha'),
+                           (topics.TDPA_DISSIPATED, 'energy_dissipated')):
+            got = r.float64_arrays(topic.name).data
+            assert got.shape == (n, 2), topic.name
+            np.testing.assert_allclose(got, off.extras[key], rtol=0, atol=TOL,
+                                       err_msg=topic.name)
+        tau = r.float64_arrays(topics.SLAVE_COMMAND.name).data
+        np.testing.assert_allclose(tau, off.tau, rtol=0, atol=1e-6)
+
+
+@pytest.fixture(scope='module')
+def feedback_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[RigParams, Path]]:
+    rig = _rig(gain=0.4)
+    bag = tmp_path_factory.mktemp('bilateral') / 'bag'
+    _run(rig, bag, single=False)  # one process per node: the topics really cross
+    yield rig, bag
+
+
+def test_feedback_graph_equals_offline(feedback_run: tuple[RigParams, Path]) -> None:
+    rig, bag = feedback_run
+    off = simulate_discrete(loop_setup(rig))
+    assert np.max(np.abs(off.extras['tau_fb'])) > 1.0  # the master really felt something
+    assert np.max(np.abs(off.q_m - simulate_discrete(loop_setup(_rig())).q_m)) > 1e-4
+    _check_against_offline(bag, off)
+
+
+@pytest.mark.parametrize('feedback', [{'gain': 0.4, 'tdpa': 'one_port'},
+                                      {'gain': 0.4, 'tdpa': 'two_port', 'delay_steps': 7}],
+                         ids=['one_port', 'two_port_delay7'])
+def test_tdpa_and_delayed_feedback_graph_equals_offline(tmp_path: Path,
+                                                        feedback: dict[str, Any]) -> None:
+    rig = _rig(**feedback)
+    off = simulate_discrete(loop_setup(rig))
+    assert np.max(off.extras['energy_dissipated']) > 0.0  # the controller acted
+    _run(rig, tmp_path / 'bag', single=True)
+    _check_against_offline(tmp_path / 'bag', off)
+
+
+def _payloads(bag: Path) -> dict[str, list[bytes]]:
+    with BagReader(bag) as r:
+        out: dict[str, list[bytes]] = {}
+        for m in r.messages(DATA_TOPICS):
+            out.setdefault(m.topic, []).append(_TAG.sub(lambda g: g[1] + b'0' * 32, m.data))
+        return out
+
+
+def test_zero_gain_graph_records_the_unilateral_graph_bit_for_bit(tmp_path: Path) -> None:
+    _run(_rig(0.5), tmp_path / 'uni', single=True)
+    _run(_rig(0.5, gain=0.0), tmp_path / 'zero', single=True)
+    uni, zero = _payloads(tmp_path / 'uni'), _payloads(tmp_path / 'zero')
+    bil = {'/' + t.name for t in topics.BILATERAL_TOPICS}
+    assert not bil & set(uni)
+    assert bil <= set(zero)  # the operator model ran, felt nothing
+    assert sorted(uni) == sorted(set(zero) - bil)
+    for topic in uni:
+        assert uni[topic] == zero[topic], topic
+    with BagReader(tmp_path / 'zero') as r:
+        assert not np.any(r.float64_arrays(topics.HUMAN_FELT.name).data)
+
+
+def test_the_bag_carries_the_energy_topics_and_metrics_report_transparency(
+        feedback_run: tuple[RigParams, Path]) -> None:
+    rig, bag = feedback_run
+    n = round(DURATION_S * rig.common.rate_hz) + 1
+    with BagReader(bag) as r:
+        recorded = {name.lstrip('/') for name in r.topics}
+        for t in topics.BILATERAL_TOPICS:
+            assert t.name in recorded, t.name
+            assert r.float64_arrays(t.name).data.shape == (n, 2), t.name
+    m = bag_metrics(bag)
+    tr = m['transparency']
+    assert tr['feedback_gain'] == 0.4 and tr['tdpa'] == 'off'
+    off = simulate_discrete(loop_setup(rig))
+    from teleop_ndob_ros.analysis.bilateral import bilateral_metrics
+
+    want = bilateral_metrics(off, feedback_gain=0.4, t_from_s=rig.common.t_from_s)
+    for key in ('felt_rms_Nm', 'felt_rms_error_Nm', 'felt_disturbance_correlation'):
+        np.testing.assert_allclose(tr[key], want['transparency'][key], rtol=1e-9)
+
+
+def test_a_bad_live_feedback_gain_is_refused_named_and_counted(ros_context: Any, executor: Any,
+                                                               tmp_path: Path) -> None:
+    node = make_node(MasterSimNode, ros_context, _rig(gain=0.4), tmp_path, executor)
+    d = node.describe_parameter('feedback.gain')
+    assert not d.read_only and d.floating_point_range[0].to_value == 10.0
+    bad = node.set_parameters([Parameter('feedback.gain', value=12.5)])[0]
+    assert not bad.successful
+    assert node.bilateral.setup.gain == 0.4 and node.params.feedback.gain == 0.4
+    assert node.live_rejected == {'feedback.gain': 1}
+    assert node.diagnostic_values()['rejected_live.feedback.gain'] == '1'
+    ok = node.set_parameters([Parameter('feedback.gain', value=0.1)])[0]
+    assert ok.successful, ok.reason
+    assert node.bilateral.setup.gain == 0.1 and node.params.feedback.gain == 0.1
+    assert node.live_rejected == {'feedback.gain': 1}
+
+
+def test_a_live_feedback_gain_without_feedback_is_refused(ros_context: Any, executor: Any,
+                                                          tmp_path: Path) -> None:
+    node = make_node(MasterSimNode, ros_context, _rig(), tmp_path, executor)
+    res = node.set_parameters([Parameter('feedback.gain', value=0.5)])[0]
+    assert not res.successful and 'feedback.enabled is false' in res.reason
+    assert node.live_rejected == {'feedback.gain': 1}

@@ -3,6 +3,7 @@ the run record of a given rig, so a test knows every sample the metrics see."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -156,3 +157,17 @@ def copy_topics(src_bag: Path, out: Path, keep: Sequence[str], *,
         assert record is not None
         dst.add_run_record(record)
     return out
+
+
+#: the rig's message tags (nodes/auth.py): keyed by a per-run key, so they differ per run.
+_TAG = re.compile(rb'(tg1:(?:[0-9]{20}:)?)[0-9a-f]{32}')
+
+
+def tagless_payloads(bag: Path, topic_names: Sequence[str]) -> dict[str, list[bytes]]:
+    """Every message's bytes on ``topic_names``, per topic, with the tag's digest zeroed
+    (its stamp kept): two runs' data compared byte for byte."""
+    with BagReader(bag) as r:
+        out: dict[str, list[bytes]] = {}
+        for m in r.messages(list(topic_names)):
+            out.setdefault(m.topic, []).append(_TAG.sub(lambda g: g[1] + b'0' * 32, m.data))
+        return out

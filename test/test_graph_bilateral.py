@@ -7,13 +7,13 @@ set live is refused, named and counted."""
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from _bag_helpers import tagless_payloads
 from _ros_helpers import make_node, rig_for
 from rclpy.parameter import Parameter
 
@@ -35,7 +35,6 @@ TOL = 1e-9
 #: the run's data topics (diagnostics carry wall-clock timing)
 DATA_TOPICS = [t.name for t in (*topics.GRAPH_TOPICS, *topics.BILATERAL_TOPICS)
                if t is not topics.DIAGNOSTICS]
-_TAG = re.compile(rb'(tg1:(?:[0-9]{20}:)?)[0-9a-f]{32}')  # the per-run key's digest
 
 
 def _rig(duration_s: float = DURATION_S, **feedback: Any) -> RigParams:
@@ -103,11 +102,7 @@ def test_tdpa_and_delayed_feedback_graph_equals_offline(tmp_path: Path,
 
 
 def _payloads(bag: Path) -> dict[str, list[bytes]]:
-    with BagReader(bag) as r:
-        out: dict[str, list[bytes]] = {}
-        for m in r.messages(DATA_TOPICS):
-            out.setdefault(m.topic, []).append(_TAG.sub(lambda g: g[1] + b'0' * 32, m.data))
-        return out
+    return tagless_payloads(bag, DATA_TOPICS)
 
 
 def test_zero_gain_graph_records_the_unilateral_graph_bit_for_bit(tmp_path: Path) -> None:

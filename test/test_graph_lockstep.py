@@ -5,7 +5,6 @@ driver that is not slave_sim."""
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -15,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _bag_helpers import tagless_payloads
 
 from teleop_ndob_ros import topics
 from teleop_ndob_ros.analysis.run_metrics import analyse_run
@@ -53,17 +53,8 @@ def _check_against_offline(bag: Path, res: SimResult) -> None:
         np.testing.assert_allclose(cmd, res.tau, rtol=0, atol=1e-6)
 
 
-#: the rig's message tags (nodes/auth.py): keyed by a per-run key, so they differ per run.
-_TAG = re.compile(rb'(tg1:(?:[0-9]{20}:)?)[0-9a-f]{32}')
-
-
 def _payloads(bag: Path) -> dict[str, list[bytes]]:
-    """Every message's bytes, with the tag's digest zeroed (its stamp kept)."""
-    with BagReader(bag) as r:
-        out: dict[str, list[bytes]] = {}
-        for m in r.messages(DATA_TOPICS):
-            out.setdefault(m.topic, []).append(_TAG.sub(lambda g: g[1] + b'0' * 32, m.data))
-        return out
+    return tagless_payloads(bag, DATA_TOPICS)
 
 
 @pytest.fixture(scope='module')

@@ -161,3 +161,33 @@ def test_a_live_feedback_gain_without_feedback_is_refused(ros_context: Any, exec
     res = node.set_parameters([Parameter('feedback.gain', value=0.5)])[0]
     assert not res.successful and 'feedback.enabled is false' in res.reason
     assert node.live_rejected == {'feedback.gain': 1}
+
+
+def test_realtime_feedback_runs_and_one_port_tdpa_keeps_the_observed_energy_non_negative(
+        tmp_path: Path) -> None:
+    over = {'common': {'duration_s': 1.5, 't_from_s': 0.5, 'timing': 'realtime',
+                       'rate_hz': 100.0},
+            'master_sim': {'feedback.enabled': True, 'feedback.gain': 0.4,
+                           'feedback.tdpa': 'one_port'}}
+    bag = tmp_path / 'rt'
+    _run(rig_for(**over), bag, single=False)
+    with BagReader(bag) as r:
+        felt = r.float64_arrays(topics.HUMAN_FELT.name).data
+        W = r.float64_arrays(topics.TDPA_ENERGY.name).data
+        fb = r.float64_arrays(topics.FEEDBACK_TORQUE.name).data
+    assert len(felt) > 10 and len(W) > 10
+    assert np.max(np.abs(fb)) > 1.0 and np.max(np.abs(felt)) > 0.0  # both ends acted
+    assert np.min(W) >= -1e-9  # Hannaford & Ryu's controller: W >= 0 after it, to rounding
+
+
+def test_the_lockstep_chain_waits_for_the_feedback_topics() -> None:
+    from teleop_ndob_ros.nodes.coordinator import blame, chain
+
+    order = [t for t, _ in chain(feedback=True)]
+    assert order.index(topics.MASTER_STATE) < order.index(topics.HUMAN_FELT) < order.index(
+        topics.MASTER_ACCEL) < order.index(topics.SLAVE_COMMAND)
+    assert set(topics.BILATERAL_TOPICS) <= set(order)
+    # the operator did not answer sample 3: human_force is named, not master_sim
+    counts = {t.name: 4 for t in order} | {topics.HUMAN_FELT.name: 3}
+    assert blame(counts, 3, chain(feedback=True)) == ('human_force', topics.HUMAN_FELT.name)
+    assert chain(feedback=False) == chain()

@@ -587,8 +587,9 @@ class GraphRun:
         counts = {name: c.received for name, c in recorder.counters().items()}
         # the recorder counts outsiders' messages too; the coordinator only the rig's
         counts['/' + topics.SLAVE_COMMAND.name] = coord.commands
-        node, topic = blame(counts, coord.k, chain(slave=result.slave, master=result.master,
-                                                   link='link' in self.plan.nodes))
+        node, topic = blame(counts, coord.k, chain(
+            slave=result.slave, master=result.master, link='link' in self.plan.nodes,
+            feedback=self.rig.master_sim.feedback.enabled))
         waiting = f'{node} ({topic}: {counts.get("/" + topic, 0)} of {coord.k + 1})'
         if coord.rejected:
             reasons = ', '.join(f'{r}: {n}' for r, n in sorted(coord.rejected.items()))
@@ -619,8 +620,9 @@ class GraphRun:
         coord, recorder, result = self.coord, self.recorder, self.result
         assert coord is not None
         want = coord.N + 1
-        names = ['/' + t.name for t, _ in chain(slave=result.slave, master=result.master,
-                                                link='link' in self.plan.nodes)]
+        names = ['/' + t.name for t, _ in chain(
+            slave=result.slave, master=result.master, link='link' in self.plan.nodes,
+            feedback=self.rig.master_sim.feedback.enabled)]
         deadline = time.monotonic() + DRAIN_TIMEOUT_S
         while time.monotonic() < deadline:
             c = recorder.counters()

@@ -60,14 +60,30 @@ CHAIN: tuple[tuple[topics.Topic, str], ...] = (
 )
 
 
-def chain(*, slave: str = 'sim', master: str = 'sim', link: bool = False
-          ) -> tuple[tuple[topics.Topic, str], ...]:
+def chain(*, slave: str = 'sim', master: str = 'sim', link: bool = False,
+          feedback: bool = False) -> tuple[tuple[topics.Topic, str], ...]:
     """:data:`CHAIN` for a run's layout: an external slave driver publishes no
     ``slave/disturbance``; a replayed master publishes no ``human/force``. (The NDOB runs,
     and is waited for, with or without ``use_observer``: the TTC then ignores it.) With the
-    network ``link`` its step marker follows the master's state (docs/network.md)."""
+    network ``link`` its step marker follows the master's state (docs/network.md). With
+    force ``feedback`` the master's acceleration waits for the operator's felt torque and
+    the estimate, and the feedback topics follow it (docs/bilateral.md)."""
+    if feedback and master == 'sim':
+        base = [x for x in CHAIN if x[0] is not topics.MASTER_ACCEL]
+        i = base.index((topics.MASTER_STATE, 'master_sim')) + 1
+        base.insert(i, (topics.HUMAN_FELT, 'human_force'))
+        j = base.index((topics.DISTURBANCE_ESTIMATE, 'ndob')) + 1
+        base[j:j] = [(topics.MASTER_ACCEL, 'master_sim'),
+                     *((t, 'master_sim') for t in topics.BILATERAL_TOPICS
+                       if t is not topics.HUMAN_FELT)]
+        return _laid_out(tuple(base), slave=slave, master=master, link=link)
+    return _laid_out(CHAIN, slave=slave, master=master, link=link)
+
+
+def _laid_out(chain_: Sequence[tuple[topics.Topic, str]], *, slave: str, master: str,
+              link: bool) -> tuple[tuple[topics.Topic, str], ...]:
     out = []
-    for topic, node in CHAIN:
+    for topic, node in chain_:
         if slave == 'external' and node == 'slave_sim':
             if topic is topics.DISTURBANCE:
                 continue

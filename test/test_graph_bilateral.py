@@ -37,12 +37,15 @@ DATA_TOPICS = [t.name for t in (*topics.GRAPH_TOPICS, *topics.BILATERAL_TOPICS)
                if t is not topics.DIAGNOSTICS]
 
 
-def _rig(duration_s: float = DURATION_S, **feedback: Any) -> RigParams:
+def _rig(duration_s: float = DURATION_S, link: dict[str, Any] | None = None,
+         **feedback: Any) -> RigParams:
     fb = {f'feedback.{k}': v for k, v in feedback.items()}
     over: dict[str, Any] = {'common': {'duration_s': duration_s, 't_from_s': duration_s / 2,
                                        'timing': 'lockstep'}}
     if fb:
         over['master_sim'] = {'feedback.enabled': True, **fb}
+    if link:
+        over['link'] = {'enabled': True, **link}
     return rig_for(**over)
 
 
@@ -89,9 +92,13 @@ def test_feedback_graph_equals_offline(feedback_run: tuple[RigParams, Path]) -> 
     _check_against_offline(bag, off)
 
 
-@pytest.mark.parametrize('feedback', [{'gain': 0.4, 'tdpa': 'one_port'},
-                                      {'gain': 0.4, 'tdpa': 'two_port', 'delay_steps': 7}],
-                         ids=['one_port', 'two_port_delay7'])
+@pytest.mark.parametrize('feedback', [
+    {'gain': 0.4, 'tdpa': 'one_port'},
+    {'gain': 0.4, 'tdpa': 'two_port', 'delay_steps': 7},
+    # the master's samples across the lossy link node, d̂ back on the loopback
+    {'gain': 0.4, 'tdpa': 'one_port', 'delay_steps': 4,
+     'link': {'delay_ms': 5.0, 'loss_pct': 10.0, 'seed': 3}}],
+    ids=['one_port', 'two_port_delay7', 'one_port_with_link'])
 def test_tdpa_and_delayed_feedback_graph_equals_offline(tmp_path: Path,
                                                         feedback: dict[str, Any]) -> None:
     rig = _rig(**feedback)
@@ -115,8 +122,12 @@ def test_zero_gain_graph_records_the_unilateral_graph_bit_for_bit(tmp_path: Path
     assert sorted(uni) == sorted(set(zero) - bil)
     for topic in uni:
         assert uni[topic] == zero[topic], topic
+    today = simulate_discrete(loop_setup(_rig(0.5)))  # today's offline loop, unilateral
     with BagReader(tmp_path / 'zero') as r:
         assert not np.any(r.float64_arrays(topics.HUMAN_FELT.name).data)
+        np.testing.assert_array_equal(r.joint_states('master/joint_states').position,
+                                      today.q_m)
+        np.testing.assert_array_equal(r.joint_states('slave/joint_states').position, today.q)
 
 
 def test_the_bag_carries_the_energy_topics_and_metrics_report_transparency(

@@ -342,3 +342,35 @@ def test_the_realtime_observer_discretisation_for_n_joints_equals_expm(n: int) -
             want_phi, want_gam = discretize(L, h)
             np.testing.assert_allclose(Phi, want_phi, rtol=0, atol=1e-13)
             np.testing.assert_allclose(Gam, want_gam, rtol=0, atol=1e-15)
+
+
+def test_the_stacked_master_slave_step_equals_their_own_steps_bit_for_bit() -> None:
+    # The offline loop moves a URDF master and slave over one period as one stacked RK4
+    # (plant.step_pair_c); each arm must land exactly where its own step_c takes it, with the
+    # master's first stage reused from acceleration_c, a ramped force and a held torque.
+    from teleop_ndob_ros.core.plant import can_step_pair, step_pair_c
+
+    s = loop_setup(load_rig(scenario='ur5_payload', overrides={'common': {
+        'duration_s': 0.2, 't_from_s': 0.1}}))
+
+    def arms() -> tuple[SimulatedArm, SimulatedArm]:
+        return (SimulatedArm(s.master, s.q0_master, np.full(6, 0.3), input_kind='tip_force'),
+                SimulatedArm(s.slave, s.q0_slave, np.linspace(-0.5, 0.5, 6),
+                             disturbance=s.disturbance))
+
+    (m1, s1), (m2, s2) = arms(), arms()
+    assert can_step_pair(m1, s1)
+    h = 1e-3
+    rng = np.random.default_rng(4)
+    force = tuple(rng.uniform(-20.0, 20.0, 3).tolist())
+    for k in range(50):
+        t = k * h
+        force_next = tuple(rng.uniform(-20.0, 20.0, 3).tolist())
+        tau = tuple(rng.uniform(-30.0, 30.0, 6).tolist())
+        assert m1.acceleration_c(t, force) == m2.acceleration_c(t, force)
+        step_pair_c(m1, s1, t, force, force_next, tau, h)
+        m2.step_c(t, force, h, force_next)
+        s2.step_c(t, tau, h)
+        assert m1.xc == m2.xc and s1.xc == s2.xc, k
+        force = force_next
+    assert np.ptp(np.array(s1.xc)) > 0.1  # the arms moved

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from operator import le
 
 from .errors import DivergenceError
 from .linalg import Vec
@@ -50,10 +51,10 @@ class JointLimits:
         """Raise :class:`JointLimitError` for the first joint outside its limits; ``x`` is
         the state ``[q, q̇]`` in component form (floats, or arrays for a batch: any member)."""
         n = len(self.names)
-        if type(x[0]) is float:  # one arm within its limits: one pass, no per-joint branch
-            try:
-                if all([lo <= q <= hi for lo, q, hi in zip(self.lower, x[:n], self.upper)]) \
-                        and all([abs(qd) <= v for qd, v in zip(x[n:], self.velocity)]):
+        if type(x[0]) is float:  # one arm within its limits: C-level passes, no Python loop
+            try:  # map stops at the n limits: the first n of x are q; NaN fails every test
+                if all(map(le, self.lower, x)) and all(map(le, x, self.upper)) \
+                        and all(map(le, map(abs, x[n:]), self.velocity)):
                     return
             except ValueError:  # array components among the floats (a batch)
                 pass

@@ -176,10 +176,13 @@ def clip_c(v: Vec, limit: Vec) -> Vec:
         if (isinstance(x0, float) and isinstance(x1, float) and isinstance(l0, float)
                 and isinstance(l1, float)):
             return (min(max(x0, -l0), l0), min(max(x1, -l1), l1))
-    elif all([type(x) is float for x in v]) and all([type(x) is float for x in limit]):
+    elif type(v[0]) is float and type(limit[0]) is float:
         # one n-joint arm: min(max(x, -lim), lim) as comparisons (NaN fails both: stays NaN)
-        return tuple([lim if x > lim else (-lim if x < -lim else x)
-                      for x, lim in zip(v, limit)])
+        try:
+            return tuple([lim if x > lim else (-lim if x < -lim else x)
+                          for x, lim in zip(v, limit)])
+        except ValueError:  # array components among the floats (a batch): below
+            pass
     out = []
     for x, lim in zip(v, limit):
         if isinstance(x, float) and isinstance(lim, float):

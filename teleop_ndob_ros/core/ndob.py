@@ -173,6 +173,7 @@ class NonlinearDisturbanceObserver:
         self.L = self._check_gain(L)
         self._delta_c: Vec | None = None
         self._u0_prev: Vec | None = None
+        self._mirror: tuple[Vec, Vec, FloatArray, FloatArray] | None = None
 
     # Gains and state live in component form (see :mod:`.linalg`); ``L`` and ``delta`` are
     # their array views.
@@ -240,11 +241,12 @@ class NonlinearDisturbanceObserver:
 
     def _drift_and_p_a(self, q: Vec, qd: Vec) -> tuple[FloatArray, FloatArray]:
         # _drift_and_p on arrays: the same formula, numpy's products.
+        # ``A.dot(v)`` is numpy's product as ``np.dot(A, v)`` without its dispatch (half the
+        # cost of a 6x6 product here).
         _, va, M, bias, mdq = self._terms_c(q, qd)  # type: ignore[misc]
         L = self._L
-        dot = np.dot
-        p = dot(L, dot(M, va))
-        return dot(L, bias - p - mdq), p
+        p = L.dot(M.dot(va))
+        return L.dot(bias - p - mdq), p
 
     def rhs_c(self, delta: Vec, q: Vec, qd: Vec, tau: Vec) -> Vec:
         """``δ̇ = -L δ - (L Ṁ q̇ + (∂r/∂q) q̇) + L (C + f + g - τ - p)``, eq. (15), N m/s."""
@@ -319,12 +321,19 @@ class NonlinearDisturbanceObserver:
                                           np.array(disc[1], dtype=float))
         Phi, Gamma = disc_a
         u0, p = self._drift_and_p_a(q, qd)
-        dot = np.dot
-        u = 0.5 * (np.array(self._u0_prev, dtype=float) + u0) - dot(
-            self._L, np.array(tau_held, dtype=float))
-        delta = dot(Phi, np.array(self._delta_c, dtype=float)) + dot(Gamma, u)
+        # δ and u₀ of the last update as arrays, while they are the state (reset_c and the
+        # component path replace the tuples, and with them this mirror)
+        mirror = self._mirror
+        if mirror is not None and mirror[0] is self._delta_c and mirror[1] is self._u0_prev:
+            delta_prev, u0_prev = mirror[2], mirror[3]
+        else:
+            delta_prev = np.array(self._delta_c, dtype=float)
+            u0_prev = np.array(self._u0_prev, dtype=float)
+        u = 0.5 * (u0_prev + u0) - self._L.dot(np.array(tau_held, dtype=float))
+        delta = Phi.dot(delta_prev) + Gamma.dot(u)
         self._delta_c = tuple(delta.tolist())
         self._u0_prev = tuple(u0.tolist())
+        self._mirror = (self._delta_c, self._u0_prev, delta, u0)
         return tuple((delta + p).tolist())
 
     # -- array form, generated from the component forms above --------------------------

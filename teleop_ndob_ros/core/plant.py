@@ -86,9 +86,11 @@ class SimulatedArm:
         # an end-effector wrench depends on q; a time profile does not
         self._disturbance_needs_q = hasattr(disturbance, 'value_at_c')
         # (state, t, u, ẋ) of the last acceleration_c: the first RK4 stage of a step from there
-        self._k1: tuple[Vec, float, Vec, FloatArray] | None = None
+        self._k1: tuple[Vec, float, Vec, FloatArray] | None = None  # (xc, t, u, q̈)
         self._stage_fns: tuple[Any, Any] = (model.array_stage_fns()  # type: ignore[attr-defined]
                                             if self._arrays else (None, None))
+        self._xa: FloatArray | None = None
+        self._xa_of: Vec | None = None
 
     # The state lives in component form (floats for one arm, (B,) arrays for a batch);
     # ``x``, ``q`` and ``qd`` are array views of it for callers of the array API.
@@ -141,17 +143,18 @@ class SimulatedArm:
         q, qd = self.xc[:self.n], self.xc[self.n:]
         if self._arrays and type(q[0]) is float:  # one URDF arm: as a stage of _step_arrays
             fd, jt = self._stage_fns
-            qa, va = np.array(q, dtype=float), np.array(qd, dtype=float)
+            x = self._state_array()
+            qa, va = x[:self.n], x[self.n:]
             tau = np.array(u, dtype=float)
             if self._tip_force:
                 tau = jt(qa, tau)
             if self._disturbance_c is not None:
-                tau = tau + np.array(self._disturbance_c(t, q), dtype=float)
+                tau = tau + self._disturbance_c(t, q)  # array + tuple: one conversion
             if self.joint_torque_c is not None:
-                tau = tau + np.array(self.joint_torque_c, dtype=float)
+                tau = tau + self.joint_torque_c
             a = fd(qa, va, tau)
             # The next step_c from this state, time and input starts with this very stage.
-            self._k1 = (self.xc, t, u, np.concatenate((va, a)))
+            self._k1 = (self.xc, t, u, a)
             return tuple(a.tolist())
         return self._forward_dynamics_c(q, qd, self._joint_force_c(t, q, u))
 
@@ -160,7 +163,7 @@ class SimulatedArm:
         ``u_next`` at the end of the period when that is given."""
         n = self.n
         if self._arrays and type(self.xc[0]) is float:
-            self.xc = self._step_arrays(t, u, period_s, u_next)
+            self._set_state_array(self._step_arrays(t, u, period_s, u_next))
             return
         fd = self._forward_dynamics_c
         joint_force = self._joint_force_c
@@ -181,11 +184,20 @@ class SimulatedArm:
 
         self.xc = rk4_hold(f, t, self.xc, period_s, self.substeps)
 
-    def _step_arrays(self, t: float, u: Vec, period_s: float, u_next: Vec | None) -> Vec:
-        # step_c for one URDF arm on arrays: the same stage arithmetic, elementwise. The
-        # input (held or ramped) and a time-only d(t) are evaluated once per stage time
-        # (stages 2 and 3 share t + h/2).
-        n = self.n
+    def _state_array(self) -> FloatArray:
+        # ``xc`` as an array, converted once per state: a step leaves its result here, and
+        # the identity check drops it when anything else set ``xc``. Never written to.
+        if self._xa_of is not self.xc:
+            self._xa, self._xa_of = np.array(self.xc, dtype=float), self.xc
+        return self._xa  # type: ignore[return-value]
+
+    def _stage_accel(self, t: float, u: Vec, period_s: float, u_next: Vec | None
+                     ) -> tuple[Any, FloatArray | None]:
+        # The RK4 stage of one URDF arm on arrays over [t, t + period_s]: ``g(ts, q, q̇)``
+        # gives q̈ at a stage, and the q̈ at (xc, t, u) that acceleration_c last evaluated,
+        # when that is this step's first stage (else None). The input (held or
+        # ramped) and a time-only d(t) are evaluated once per stage time (stages 2 and 3
+        # share t + h/2).
         fd, jt = self._stage_fns
         if not self._tip_force:
             jt = None
@@ -197,33 +209,78 @@ class SimulatedArm:
         extra = (None if self.joint_torque_c is None
                  else np.array(self.joint_torque_c, dtype=float))
         k1 = self._k1
-        if k1 is not None and not (k1[0] is self.xc and k1[1] == t and k1[2] == u):
-            k1 = None  # not the state, time and input acceleration_c last evaluated
+        self._k1 = None  # used once: the state moves on
+        a1 = (k1[3] if k1 is not None and k1[0] is self.xc and k1[1] == t and k1[2] == u
+              else None)
 
-        def f(ts: float, x: FloatArray) -> FloatArray:
-            if k1 is not None and ts == t and x is x0:
-                return k1[3]  # type: ignore[no-any-return]
-            q, qd = x[:n], x[n:]
+        def g(ts: float, q: FloatArray, qd: FloatArray) -> FloatArray:
             if last[0] == ts:
                 us = last[1]
             else:
                 us = ua if slope is None else ua + slope * (ts - t)
                 if dist is not None and not dist_q and jt is None:
-                    us = us + np.array(dist(ts, ()), dtype=float)
+                    us = us + dist(ts, ())  # array + tuple: numpy converts it once
                 last[0], last[1] = ts, us
             tau = us if jt is None else jt(q, us)
             if dist is not None and (dist_q or jt is not None):
                 tau = tau + np.array(dist(ts, tuple(q.tolist())), dtype=float)
             if extra is not None:
                 tau = tau + extra
-            return np.concatenate((qd, fd(q, qd, tau)))
+            return fd(q, qd, tau)  # type: ignore[no-any-return]
 
-        x0 = np.array(self.xc, dtype=float)
-        x = rk4_hold(f, t, x0, period_s, self.substeps)
-        self._k1 = None
-        return tuple(x.tolist())
+        return g, a1
+
+    def _step_arrays(self, t: float, u: Vec, period_s: float,
+                     u_next: Vec | None) -> FloatArray:
+        # step_c for one URDF arm on arrays: the same stage arithmetic, elementwise.
+        n = self.n
+        g, a1 = self._stage_accel(t, u, period_s, u_next)
+        x0 = self._state_array()
+
+        def f(ts: float, x: FloatArray) -> FloatArray:
+            qd = x[n:]
+            return np.concatenate((qd, a1 if a1 is not None and ts == t and x is x0
+                                   else g(ts, x[:n], qd)))
+
+        return rk4_hold(f, t, x0, period_s, self.substeps)  # type: ignore[no-any-return]
+
+    def _set_state_array(self, x: FloatArray) -> None:
+        self.xc = tuple(x.tolist())
+        self._xa, self._xa_of = x, self.xc  # the next step's x0, without a conversion
 
     # -- array form, generated from the component forms above --------------------------
     input_torque = array_form(input_torque_c)
     acceleration = array_form(acceleration_c)
     step = array_form(step_c, returns='none')
+
+
+def can_step_pair(first: SimulatedArm, second: SimulatedArm) -> bool:
+    """True when :func:`step_pair_c` applies: two URDF arms stepping on arrays (one arm
+    each, float components) with the same substeps."""
+    return (first._arrays and second._arrays and first.substeps == second.substeps
+            and type(first.xc[0]) is float and type(second.xc[0]) is float)
+
+
+def step_pair_c(first: SimulatedArm, second: SimulatedArm, t: float, u_first: Vec,
+                u_first_next: Vec | None, u_second: Vec, period_s: float) -> None:
+    """``first.step_c(t, u_first, period_s, u_first_next)`` and ``second.step_c(t,
+    u_second, period_s)`` as one RK4 over the stacked state ``[x_first, x_second]``: the
+    arms do not interact within a period, so each component gets the very operations of its
+    own step (the same bits), and the stage arithmetic (and its numpy calls) runs once for
+    both. Only where :func:`can_step_pair` (the offline loop's master and slave)."""
+    n1, n2 = first.n, second.n
+    e1 = 2 * n1
+    e2 = e1 + n2
+    g1, a1 = first._stage_accel(t, u_first, period_s, u_first_next)
+    g2, a2 = second._stage_accel(t, u_second, period_s, None)
+    x0 = np.concatenate((first._state_array(), second._state_array()))
+
+    def f(ts: float, x: FloatArray) -> FloatArray:
+        q1, v1, q2, v2 = x[:n1], x[n1:e1], x[e1:e2], x[e2:]
+        start = ts == t and x is x0
+        return np.concatenate((v1, a1 if start and a1 is not None else g1(ts, q1, v1),
+                               v2, a2 if start and a2 is not None else g2(ts, q2, v2)))
+
+    x = rk4_hold(f, t, x0, period_s, first.substeps)
+    first._set_state_array(x[:e1])
+    second._set_state_array(x[e1:])

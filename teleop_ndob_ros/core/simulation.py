@@ -36,7 +36,7 @@ from .limits import JointLimits
 from .linalg import Vec, clip_c, join, split
 from .momentum import OBSERVERS, MomentumObserver, ObserverSet
 from .ndob import NonlinearDisturbanceObserver
-from .plant import SimulatedArm, joint_torque_from_tip_force
+from .plant import SimulatedArm, can_step_pair, joint_torque_from_tip_force, step_pair_c
 from .prediction import LinkedMaster, MasterLinkSetup
 from .profiles import Profile, disturbance_at, disturbance_at_c, value_form
 from .robot import RobotModel
@@ -230,11 +230,17 @@ def run_loop(setup: LoopSetup, master: SimulatedArm, slave: SimulatedArm,
     force = human_force(0.0)
     t_prev = 0.0
     linked = None if setup.master_link is None else setup.master_link.start(n)
+    # The master's move over [t_k, t_k+1] (at the top of sample k + 1) and the slave's (at
+    # the end of sample k) share the period and nothing in between reads them: two URDF arms
+    # on arrays then take one stacked RK4 (plant.step_pair_c, the same bits as two steps).
+    paired = can_step_pair(master, slave)
+    force_next = force
     for k in range(N + 1):
         t = times[k]
         if k > 0:  # the master moves from t_{k-1} to t_k under F_H ramped F_{k-1} -> F_k
-            force_prev, force = force, human_force(t)
-            master.step_c(t_prev, force_prev, h, force)
+            force_prev, force = force, (force_next if paired else human_force(t))
+            if not paired:
+                master.step_c(t_prev, force_prev, h, force)
         x = slave.xc
         q, qd = x[:n], x[n:]
         if k == 0:
@@ -259,7 +265,11 @@ def run_loop(setup: LoopSetup, master: SimulatedArm, slave: SimulatedArm,
         if limit is not None:
             tau_applied = clip_c(tau_applied, limit)
         sink.applied(k, tau_applied)
-        slave.step_c(t, tau_applied, h)
+        if paired:  # the master's move of the top of sample k + 1, with the slave's
+            force_next = human_force(times[k + 1])
+            step_pair_c(master, slave, t, force, force_next, tau_applied, h)
+        else:
+            slave.step_c(t, tau_applied, h)
         sink.check(k, t, master.xc, slave.xc)
         if limits_ is not None:
             limits_.check_c(times[k + 1], slave.xc)

@@ -111,14 +111,15 @@ class TrajectoryTrackingController:
         """
         if self._terms_c is not None and type(q[0]) is float and self.p1.ndim == 2 \
                 and self.p2.ndim == 2:
-            # the same formula on arrays (one URDF arm), numpy's products
+            # the same formula on arrays (one URDF arm), numpy's products: ``A.dot(v)`` is
+            # np.dot without its dispatch, an array minus a tuple of floats converts it once
             qa, va, M, bias, _ = self._terms_c(q, qd)
-            e_a = qa - np.array(q_m, dtype=float)
-            ed_a = va - np.array(qd_m, dtype=float)
-            v_a = np.array(qdd_m, dtype=float) - np.dot(self.p1, ed_a) - np.dot(self.p2, e_a)
-            tau_a = bias + np.dot(M, v_a)
+            e_a = qa - q_m
+            ed_a = va - qd_m
+            v_a = qdd_m - self.p1.dot(ed_a) - self.p2.dot(e_a)
+            tau_a = bias + M.dot(v_a)
             if self.use_observer and d_hat is not None:
-                tau_a = tau_a - np.array(d_hat, dtype=float)
+                tau_a = tau_a - d_hat
             tau = tuple(tau_a.tolist())
         else:
             e = sub_c(q, q_m)

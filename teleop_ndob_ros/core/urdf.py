@@ -396,7 +396,7 @@ class UrdfArm:
         every RK4 stage (no attribute look-ups per call)."""
         pin = _pin()
         aba, jac, lwa = pin.aba, pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED
-        m, d, b, ee, dot = self.model, self.data, self._b_pin, self._ee, np.dot
+        m, d, b, ee = self.model, self.data, self._b_pin, self._ee
         rows = self._rows if self._jrows is None else slice(0, 6)
 
         def fd(q: FloatArray, qd: FloatArray, tau: FloatArray) -> FloatArray:
@@ -406,7 +406,8 @@ class UrdfArm:
             return aba(m, d, q, qd, tau)  # type: ignore[no-any-return]
 
         def jt(q: FloatArray, force: FloatArray) -> FloatArray:
-            return dot(force, jac(m, d, q, ee, lwa)[rows])  # type: ignore[no-any-return]
+            # ``Jᵀ F`` as ``(J[rows])ᵀ.dot(F)``: numpy's product without np.dot's dispatch
+            return jac(m, d, q, ee, lwa)[rows].T.dot(force)  # type: ignore[no-any-return]
 
         return (fd if self._has_friction else fd_free,
                 self.input_torque_array if self.task_axes == 'joint' else jt)
@@ -427,7 +428,7 @@ class UrdfArm:
         C = pin.computeCoriolisMatrix(m, d, qa, va)
         terms = (qa, va, pin.crba(m, d, qa),
                  nle + self._b_pin * va if self._has_friction else nle,
-                 np.dot(C, va) + np.dot(C.T, va))
+                 C.dot(va) + C.T.dot(va))
         self._terms = (q, qd, terms)
         return terms
 

@@ -1,19 +1,27 @@
 """Offline speed of a URDF arm (the ``ur5_payload`` scenario) beside its unavoidable kernel.
 
-``urdf_kernel_us_per_step`` is the bare cost of the Pinocchio calls one loop step makes:
-the calls are counted during a short run (each Pinocchio function the model uses is wrapped
-by a counter), then each is timed alone in a tight loop at a state of that run, and
-``Σ count × cost / steps`` is the kernel. ``urdf_overhead_ratio`` is the loop's CPU time per
-step (the best of ``loop_runs`` runs) over that kernel (goal ≤ 3): everything else the loop
-does in Python (observer, controller, RK4 stages, profiles, conversions). Both from the same
-process, so the machine's load cancels in the ratio. A bench figure, never a test.
+``urdf_kernel_us_per_step`` is the bare cost of the Pinocchio calls one loop step makes,
+nothing else: the calls of :data:`KERNEL_FUNCTIONS` are counted per function and per model
+(master, slave, the observer's and controller's nominal model) during a short run of the
+loop (each function wrapped by a counter), then each (function, model) pair is timed alone
+in a tight loop, from Python, with the model's own data object reused, at that model's arm
+state in the middle of the run (the master's models at the master's state, the others at
+the slave's); ``Σ count × cost / steps`` is the kernel. For ``ur5_payload`` one step makes
+8 ``aba`` (4 RK4 stages per arm; the master's first stage is the acceleration the sample
+already computed), 4 ``computeFrameJacobian`` (the master's ``Jᵀ F_H``, one per stage) and
+one each of ``crba``, ``nonLinearEffects`` and ``computeCoriolisMatrix`` (``M``, ``C + g``
+and ``Ṁ q̇`` of the slave's sample, shared by the observer and the controller).
+``urdf_overhead_ratio`` is the loop's CPU time per step (the best of ``loop_runs`` runs) over
+that kernel (goal ≤ 3): everything else the loop does in Python (RK4 arithmetic, friction,
+``Jᵀ F`` products, observer and controller products, conversions, bookkeeping). Both from
+the same process, so the machine's load cancels in the ratio. A bench figure, never a test.
 """
 
 from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -25,15 +33,16 @@ KERNEL_FUNCTIONS = ('crba', 'nonLinearEffects', 'computeGeneralizedGravity',
 
 
 @contextmanager
-def counting(calls: Counter[str]) -> Iterator[None]:
-    """Count the calls of :data:`KERNEL_FUNCTIONS` made inside the block."""
+def counting(calls: Counter[tuple[str, int]]) -> Iterator[None]:
+    """Count the calls of :data:`KERNEL_FUNCTIONS` made inside the block, per
+    ``(function name, id of the Pinocchio model)`` (a model is the calls' first argument)."""
     import pinocchio as pin
 
     originals = {name: getattr(pin, name) for name in KERNEL_FUNCTIONS}
 
     def wrap(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def counted(*args: Any) -> Any:
-            calls[name] += 1
+            calls[name, id(args[0])] += 1
             return fn(*args)
         return counted
 
@@ -46,7 +55,9 @@ def counting(calls: Counter[str]) -> Iterator[None]:
             setattr(pin, name, fn)
 
 
-def _bare_cost_us(model: Any, q: np.ndarray, qd: np.ndarray, repeats: int) -> dict[str, float]:
+def _bare_cost_us(model: Any, q: np.ndarray, qd: np.ndarray, repeats: int,
+                  names: Iterable[str] = KERNEL_FUNCTIONS) -> dict[str, float]:
+    # Each of ``names`` on the arm's model and data at (q, q̇): the best of 3 tight loops.
     import pinocchio as pin
 
     m, d = model.model, model.data
@@ -58,8 +69,8 @@ def _bare_cost_us(model: Any, q: np.ndarray, qd: np.ndarray, repeats: int) -> di
         'aba': (m, d, q, qd, tau),
         'computeFrameJacobian': (m, d, q, ee, pin.LOCAL_WORLD_ALIGNED)}
     out = {}
-    for name, a in args.items():
-        fn = getattr(pin, name)
+    for name in names:
+        fn, a = getattr(pin, name), args[name]
         best = float('inf')
         for _ in range(3):
             t0 = time.process_time()
@@ -87,11 +98,10 @@ def measure_offline_urdf(duration_s: float = 5.0, *, scenario: str = 'ur5_payloa
             'duration_s': seconds, 't_from_s': min(seconds / 2, 1.0)}})
         return loop_setup(rig)
 
-    calls: Counter[str] = Counter()
+    calls: Counter[tuple[str, int]] = Counter()
     short = setup_for(count_s)
     with counting(calls):
         res = simulate_discrete(short)
-    per_step = {k: v / short.steps for k, v in calls.items()}
     setup = setup_for(duration_s)
     runs = []
     for _ in range(max(1, loop_runs)):
@@ -100,12 +110,28 @@ def measure_offline_urdf(duration_s: float = 5.0, *, scenario: str = 'ur5_payloa
         runs.append((time.process_time() - c0, time.perf_counter() - w0))
     cpu, wall = min(runs)  # the best run, as the kernel's best of 3 loops
     k = len(res.t) // 2
-    slave, master = setup.slave, setup.master
-    cost = _bare_cost_us(slave, np.ascontiguousarray(res.q[k]), np.ascontiguousarray(res.qd[k]),
-                         repeats)
-    # The master has its own model (no payload, no gravity): its calls cost about the same.
-    del master
-    kernel = sum(per_step.get(name, 0.0) * cost[name] for name in KERNEL_FUNCTIONS)
+    state = {'master': (res.q_m[k], res.qd_m[k]), 'slave': (res.q[k], res.qd[k])}
+    arms = {}  # id(Pinocchio model) -> (UrdfArm, which arm's state)
+    for name in ('ttc_model', 'ndob_model', 'slave', 'master'):
+        arm = getattr(short, name)
+        if hasattr(arm, 'model'):
+            arms[id(arm.model)] = (arm, 'master' if name == 'master' else 'slave')
+    costs: dict[tuple[str, int], float] = {}
+    for model_id in {m for _, m in calls}:
+        arm, which = arms[model_id]
+        q, qd = state[which]
+        names = [name for name, m in calls if m == model_id]
+        for name, us in _bare_cost_us(arm, np.ascontiguousarray(q), np.ascontiguousarray(qd),
+                                      repeats, names).items():
+            costs[name, model_id] = us
+    per_step: dict[str, float] = {}
+    spent: dict[str, float] = {}  # µs per step, per function
+    for key, count in calls.items():
+        per_step[key[0]] = per_step.get(key[0], 0.0) + count / short.steps
+        spent[key[0]] = spent.get(key[0], 0.0) + count / short.steps * costs[key]
+    kernel = sum(spent.values())
+    cost = {name: spent[name] / per_step[name] for name in per_step}  # mean µs per call
+    slave = setup.slave
     loop_us = cpu / setup.steps * 1e6
     return {
         'offline_urdf_steps_per_s': setup.steps / wall,

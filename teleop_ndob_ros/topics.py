@@ -105,6 +105,24 @@ LINK_DELIVERED = Topic(
     "lockstep: [samples delivered so far], one per step, after that step's deliveries")
 LINK_TOPICS: tuple[Topic, ...] = (LINK_MASTER_ACCEL, LINK_MASTER_STATE, LINK_DELIVERED)
 
-#: Topics the recorder records besides the graph's data: what changed during the run, and
-#: the link's slave-side topics (present only in a run with a link).
-RECORDED_EXTRA: tuple[Topic, ...] = (PARAMETER_EVENTS, *LINK_TOPICS)
+# The ndob node's estimates besides ndob/disturbance_estimate (the one the TTC cancels), see
+# docs/bilateral.md: the one the master feels, on every sample whatever the node's
+# observer setting, and with observer 'both' each observer's own.
+FEEDBACK_ESTIMATE = Topic(
+    'ndob/feedback_estimate', JOINT_STATE,
+    'the d_hat (N m, effort) the master feels (ndob.feedback_estimate: ndob or momentum); '
+    'stamp = the slave sample; published on every sample, beside ndob/disturbance_estimate')
+ESTIMATE_NDOB = Topic(
+    'ndob/estimates/ndob', JOINT_STATE,
+    "observer 'both': the NDOB's d_hat (N m, effort); stamp = the slave sample")
+ESTIMATE_MOMENTUM = Topic(
+    'ndob/estimates/momentum', JOINT_STATE,
+    "observer 'both': the momentum observer's r (N m, effort); stamp = the slave sample")
+#: each observer's own estimate topic (:data:`~.core.momentum.OBSERVERS` but 'both')
+OBSERVER_ESTIMATES: dict[str, Topic] = {'ndob': ESTIMATE_NDOB, 'momentum': ESTIMATE_MOMENTUM}
+OBSERVER_TOPICS: tuple[Topic, ...] = (FEEDBACK_ESTIMATE, ESTIMATE_NDOB, ESTIMATE_MOMENTUM)
+
+#: Topics the recorder records besides the graph's data: what changed during the run, the
+#: link's slave-side topics (present only in a run with a link) and the ndob's further
+#: estimates.
+RECORDED_EXTRA: tuple[Topic, ...] = (PARAMETER_EVENTS, *LINK_TOPICS, *OBSERVER_TOPICS)

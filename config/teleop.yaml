@@ -73,6 +73,10 @@ ndob:
     nominal.gravity_mps2: 0.0
     gap_timeout_s: 0.05
     max_estimate_Nm: 100000.0
+    observer: ndob            # ndob | momentum | both (docs/bilateral.md)
+    estimate_used: ''         # the one the TTC cancels; '': the NDOB when it runs
+    feedback_estimate: ''     # the one the master feels; '': estimate_used
+    momentum_gain: 10.0       # K_O, 1/s: the paper L's natural frequency
 
 ttc:
   ros__parameters:

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .core.momentum import OBSERVERS
 from .core.robot import TwoLinkParams
 
 NODE_NAMES = ('human_force', 'master_sim', 'slave_sim', 'ndob', 'ttc', 'link')
@@ -35,6 +36,8 @@ ROBOT_EXAMPLES = ('ur5', 'panda', 'so101', 'z1', 'double_pendulum', 'paper_two_l
 #: Profile vectors: one value per component of the signal.
 PROFILE_VECTORS = ('offset', 'amplitude', 'omega_rad_s', 'phase_rad', 'final', 'noise_sigma')
 _Z6 = (0.0,) * 6  # a zero wrench
+#: the estimates the ndob node can hand on (one observer's each)
+ESTIMATES = ('ndob', 'momentum')
 
 
 def _f(default: Any, description: str, **extra: Any) -> Any:
@@ -207,6 +210,15 @@ class NdobParams:
                               'from the current state (s)', range=(1e-4, 60.0))
     max_estimate_Nm: float = _f(1e5, 'an estimate norm above this stops the run (N m)',
                                 range=(1e-3, 1e12))
+    observer: str = _f('ndob', 'the observers that run on the slave samples: ndob, momentum '
+                       '(De Luca 2006) or both (docs/bilateral.md)', choices=OBSERVERS)
+    estimate_used: str = _f('', 'the estimate the TTC cancels (ndob/disturbance_estimate): '
+                            "ndob, momentum; '': the NDOB when it runs",
+                            choices=('', *ESTIMATES))
+    feedback_estimate: str = _f('', 'the estimate the master feels (ndob/feedback_estimate): '
+                                "ndob, momentum; '': estimate_used", choices=('', *ESTIMATES))
+    momentum_gain: float = _f(10.0, 'momentum observer gain K_O, every joint (1/s)',
+                              range=(1e-6, 1e4))
 
 
 @dataclass(frozen=True)

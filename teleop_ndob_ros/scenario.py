@@ -17,6 +17,7 @@ from .core.bounds import IssBounds, iss_bounds
 from .core.limits import JointLimits
 from .core.link import LinkSettings
 from .core.metrics import error_metrics
+from .core.momentum import resolve_estimates
 from .core.prediction import MasterLinkSetup
 from .core.robot import RobotModel, TwoLinkArm, TwoLinkParams
 from .core.simulation import LoopSetup, SimResult
@@ -208,7 +209,16 @@ def loop_setup(rig: RigParams, *, delay_steps: int = 0) -> LoopSetup:
         ttc_torque_limit_Nm=np.array(rig.ttc.torque_limit_Nm),
         delay_steps=delay_steps, max_state_norm=rig.ttc.max_state_norm,
         slave_limits=joint_limits(rig.ttc, rig.common.joints),
-        master_link=master_link_setup(rig))
+        master_link=master_link_setup(rig), **observer_settings(rig))
+
+
+def observer_settings(rig: RigParams) -> dict[str, Any]:
+    """The ``ndob`` node's observer choice as :class:`LoopSetup` fields (the same
+    resolution of ``''`` as the node: :func:`~.core.momentum.resolve_estimates`)."""
+    p = rig.ndob
+    used, felt = resolve_estimates(p.observer, p.estimate_used, p.feedback_estimate)
+    return {'observer': p.observer, 'estimate_used': used, 'estimate_felt': felt,
+            'momentum_gain': p.momentum_gain}
 
 
 def joint_limits(ttc: Any, joints: tuple[str, ...]) -> JointLimits | None:

@@ -73,7 +73,7 @@ def _feed_ndob(ros_context, executor, tmp_path, n_samples=5):
 
 def test_live_L_accepted_without_a_jump_and_invalid_rejected(ros_context, executor, tmp_path):
     node, player, rec = _feed_ndob(ros_context, executor, tmp_path)
-    obs = node.observer
+    obs = node.observer.members['ndob']  # the NDOB of the node's ObserverSet
     d_before = node.d_hat.copy()
     new_L = [0.0, -2.0, 200.0, 20.0]
     res = node.set_parameters([Parameter('L', value=new_L)])[0]

@@ -32,14 +32,17 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help='reflect d̂ per joint, or as the tip force through the Jacobians')
     b.add_argument('--tdpa', choices=('off', 'one_port', 'two_port'), default='off',
                    help='time-domain passivity control on the feedback channel')
-    b.add_argument('--observer', choices=('ndob', 'momentum', 'both'), default='ndob',
-                   help='which observers run on the slave')
+    b.add_argument('--observer', choices=('ndob', 'momentum', 'both'), default=None,
+                   help='which observers run on the slave (default: ndob.observer)')
     b.add_argument('--estimate-used', choices=('ndob', 'momentum'), default=None,
-                   help='the estimate the TTC cancels and the master feels (default: the '
+                   help='the estimate the TTC cancels (default: ndob.estimate_used, the '
                    'NDOB when it runs)')
-    b.add_argument('--momentum-gain', type=at.finite_float(0.0, 1e4, lo_open=True), default=10.0,
-                   metavar='K_O', help='momentum observer gain, 1/s (default 10: the '
-                   "paper L's natural frequency)")
+    b.add_argument('--feedback-estimate', choices=('ndob', 'momentum'), default=None,
+                   help='the estimate the master feels (default: ndob.feedback_estimate, '
+                   'the one the TTC cancels)')
+    b.add_argument('--momentum-gain', type=at.finite_float(0.0, 1e4, lo_open=True),
+                   default=None, metavar='K_O', help='momentum observer gain, 1/s (default: '
+                   "ndob.momentum_gain, 10: the paper L's natural frequency)")
     p.add_argument('--continuous', action='store_true',
                    help='continuous-time reference (solve_ivp) instead of the sampled loop')
     p.add_argument('--record', metavar='DIR', help='write the run as a rosbag2 MCAP bag')
@@ -54,6 +57,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from ..scenario import loop_setup, result_metrics
 
     rig = with_link_flags(rig_from_args(args), args)  # --master-* (docs/network.md)
+    rig = with_observer_flags(rig, args)
     setup = loop_setup(rig, delay_steps=0)
     if args.delay_steps > setup.steps:
         raise CliError(f"--delay-steps {args.delay_steps}: expected at most the run's "
@@ -87,12 +91,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def bilateral_setup(setup: Any, args: argparse.Namespace) -> Any:
-    """``setup`` with the ``--feedback-*``, ``--tdpa`` and ``--observer`` flags applied."""
+    """``setup`` with the ``--feedback-*`` and ``--tdpa`` flags applied."""
     import dataclasses
 
     from ..core.bilateral import FeedbackSetup
 
-    used = args.estimate_used or ('momentum' if args.observer == 'momentum' else 'ndob')
     fb = None
     if args.feedback_gain is not None:
         fb = FeedbackSetup(gain=args.feedback_gain, delay_steps=args.feedback_delay_steps,
@@ -100,5 +103,27 @@ def bilateral_setup(setup: Any, args: argparse.Namespace) -> Any:
     elif args.tdpa != 'off' or args.feedback_delay_steps:
         raise CliError('--tdpa and --feedback-delay-steps act on the feedback channel: '
                        'expected --feedback-gain too')
-    return dataclasses.replace(setup, observer=args.observer, estimate_used=used,
-                               momentum_gain=args.momentum_gain, feedback=fb)
+    return dataclasses.replace(setup, feedback=fb)
+
+
+def with_observer_flags(rig: Any, args: argparse.Namespace) -> Any:
+    """``rig`` with ``--observer``, ``--estimate-used``, ``--feedback-estimate`` and
+    ``--momentum-gain`` set on its ``ndob`` parameters (so the run record holds them and
+    :func:`~teleop_ndob_ros.scenario.loop_setup` resolves them as the node does)."""
+    import dataclasses
+
+    from ..core.errors import OutOfRangeError
+    from ..core.momentum import resolve_estimates
+
+    p = rig.ndob
+    if args.observer is not None:  # a new observer: the defaults follow it
+        p = dataclasses.replace(p, observer=args.observer, estimate_used='',
+                                feedback_estimate='')
+    for name in ('estimate_used', 'feedback_estimate', 'momentum_gain'):
+        if getattr(args, name) is not None:
+            p = dataclasses.replace(p, **{name: getattr(args, name)})
+    try:
+        resolve_estimates(p.observer, p.estimate_used, p.feedback_estimate)
+    except OutOfRangeError as exc:
+        raise CliError(f'--observer/--estimate-used/--feedback-estimate: {exc}') from None
+    return dataclasses.replace(rig, ndob=p)

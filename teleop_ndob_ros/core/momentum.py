@@ -82,7 +82,8 @@ class MomentumObserver:
         self._coriolis_c = component_form(model, 'coriolis')
         self._z: Vec | None = None
         self._u_prev: Vec | None = None
-        self._disc: dict[float, tuple[Vec, Vec]] = {}
+        self._disc_h = math.nan  # the period the last Φ, Γ were computed for
+        self._disc: tuple[Vec, Vec] = ((), ())
 
     def momentum_c(self, q: Vec, qd: Vec) -> Vec:
         """``p = M(q) q̇``, kg m²/s."""
@@ -113,13 +114,13 @@ class MomentumObserver:
         sample, N m (module docstring)."""
         if self._z is None or self._u_prev is None:
             raise CoreError('MomentumObserver.update before reset: call reset() first')
-        disc = self._disc.get(h_s)
-        if disc is None:
+        if h_s != self._disc_h:  # one entry: a realtime stream's every h differs
             if not (h_s > 0.0 and math.isfinite(h_s)):
                 raise OutOfRangeError(f'h_s = {h_s}: expected a finite period > 0 s')
-            disc = self._disc[h_s] = (tuple([math.exp(-k * h_s) for k in self._k]),
-                                      tuple([-math.expm1(-k * h_s) / k for k in self._k]))
-        Phi, Gamma = disc
+            self._disc = (tuple([math.exp(-k * h_s) for k in self._k]),
+                          tuple([-math.expm1(-k * h_s) / k for k in self._k]))
+            self._disc_h = h_s
+        Phi, Gamma = self._disc
         u, p = self._u_c(q, qd)
         self._z = tuple([f * z + g * (0.5 * (a + b) + t) for f, z, g, a, b, t in
                          zip(Phi, self._z, Gamma, self._u_prev, u, tau_held)])
@@ -136,6 +137,22 @@ class MomentumObserver:
                 + np.asarray(ddot_sup, dtype=float) / self.K_O)
 
 
+def resolve_estimates(observer: str, used: str = '', felt: str = '') -> tuple[str, str]:
+    """The estimates ``(used, felt)`` for ``observer`` (:data:`OBSERVERS`): ``''`` for
+    ``used`` is the NDOB when it runs, else the momentum observer; ``''`` for ``felt`` is
+    ``used``. Each must name an observer that runs."""
+    if observer not in OBSERVERS:
+        raise OutOfRangeError(f'observer = {observer!r}: expected one of {OBSERVERS}')
+    running = ('ndob', 'momentum') if observer == 'both' else (observer,)
+    used = used or running[0]
+    felt = felt or used
+    for name, value in (('estimate_used', used), ('feedback_estimate', felt)):
+        if value not in running:
+            raise OutOfRangeError(f'{name} = {value!r}: expected one of the observers that '
+                                  f'run with observer = {observer!r}, {list(running)}')
+    return used, felt
+
+
 class ObserverSet:
     """The NDOB, the momentum observer or both on the same samples, for the loop: the
     ``reset_c`` / ``update_c`` of :class:`~.ndob.NonlinearDisturbanceObserver`, returning
@@ -145,26 +162,54 @@ class ObserverSet:
 
     :param ndob: the NDOB, or None with ``observer='momentum'``.
     :param momentum: the momentum observer, or None with ``observer='ndob'``.
-    :param used: ``'ndob'`` or ``'momentum'``: the estimate the loop gets.
+    :param used: ``'ndob'`` or ``'momentum'``: the estimate the loop gets (the TTC cancels).
+    :param felt: the estimate the master feels (:attr:`felt`); None: ``used``.
+    :param keep_history: keep every estimate in :attr:`history` (a node keeps only
+        :attr:`last`).
     """
 
-    def __init__(self, ndob: Any, momentum: MomentumObserver | None, used: str) -> None:
+    def __init__(self, ndob: Any, momentum: MomentumObserver | None, used: str, *,
+                 felt: str | None = None, keep_history: bool = True) -> None:
         members = {'ndob': ndob, 'momentum': momentum}
-        if used not in members or members[used] is None:
-            raise OutOfRangeError(f'estimate_used = {used!r}: expected one of the observers '
-                                  f'that run, {[k for k, v in members.items() if v]}')
+        running = [k for k, v in members.items() if v is not None]
+        felt = used if felt is None else felt
+        for name, value in (('estimate_used', used), ('feedback_estimate', felt)):
+            if value not in running:
+                raise OutOfRangeError(f'{name} = {value!r}: expected one of the observers '
+                                      f'that run, {running}')
         self.members = {k: v for k, v in members.items() if v is not None}
         self.used = used
+        self.felt_name = felt
+        self._keep = keep_history
         self.history: dict[str, list[FloatArray]] = {k: [] for k in self.members}
+        #: every member's estimate at the last sample (components), N m
+        self.last: dict[str, Vec] = {}
 
     def _pick(self, values: dict[str, Vec]) -> Vec:
-        for k, v in values.items():
-            self.history[k].append(join(v))
+        if self._keep:
+            for k, v in values.items():
+                self.history[k].append(join(v))
+        self.last = values
         return values[self.used]
 
-    def reset_c(self, q: Vec, qd: Vec) -> Vec:
-        return self._pick({k: o.reset_c(q, qd) for k, o in self.members.items()})
+    @property
+    def initialized(self) -> bool:
+        return all(o.initialized for o in self.members.values())
+
+    @property
+    def felt(self) -> Vec:
+        """The estimate the master feels at the last sample, N m (components)."""
+        return self.last[self.felt_name]
+
+    def reset_c(self, q: Vec, qd: Vec, keep: bool = False) -> Vec:
+        """Start every member at ``(q, q̇)``, each from a zero estimate, or with ``keep``
+        from its own last one (a restart after a gap: no jump)."""
+        last = self.last if keep else {}
+        return self._pick({k: o.reset_c(q, qd, last.get(k)) for k, o in self.members.items()})
 
     def update_c(self, q: Vec, qd: Vec, tau_held: Vec, h_s: float) -> Vec:
         return self._pick({k: o.update_c(q, qd, tau_held, h_s)
                            for k, o in self.members.items()})
+
+    reset = array_form(reset_c)
+    update = array_form(update_c)

@@ -77,6 +77,8 @@ class LoopSetup:
     observer: str = 'ndob'
     estimate_used: str = 'ndob'
     momentum_gain: object = 10.0
+    #: the estimate the master feels (force feedback); None: ``estimate_used``
+    estimate_felt: str | None = None
     #: force feedback to the master and the operator's impedance; None: unilateral (paper)
     feedback: FeedbackSetup | None = None
     #: the master's samples cross a link to the TTC (core/prediction.py); None: direct
@@ -145,13 +147,14 @@ def make_observer(setup: LoopSetup) -> NonlinearDisturbanceObserver | ObserverSe
     """The NDOB alone (the paper's loop), or an :class:`~.momentum.ObserverSet`."""
     if setup.observer not in OBSERVERS:
         raise OutOfRangeError(f'observer = {setup.observer!r}: expected one of {OBSERVERS}')
-    if setup.observer == 'ndob' and setup.estimate_used == 'ndob':
+    felt = setup.estimate_felt or setup.estimate_used
+    if setup.observer == 'ndob' and setup.estimate_used == 'ndob' and felt == 'ndob':
         return NonlinearDisturbanceObserver(setup.ndob_model, setup.L)
     ndob = (None if setup.observer == 'momentum'
             else NonlinearDisturbanceObserver(setup.ndob_model, setup.L))
     mom = (None if setup.observer == 'ndob'
            else MomentumObserver(setup.ndob_model, setup.momentum_gain))
-    return ObserverSet(ndob, mom, setup.estimate_used)
+    return ObserverSet(ndob, mom, setup.estimate_used, felt=felt)
 
 
 def make_bilateral(setup: LoopSetup) -> BilateralMaster | None:
@@ -242,8 +245,9 @@ def run_loop(setup: LoopSetup, master: SimulatedArm, slave: SimulatedArm,
         else:
             d_hat = observer.update_c(q, qd, tau_applied, h)
         x_m = master.xc
-        if bilateral is not None:
-            master.joint_torque_c = bilateral.torque_c(k, x_m, x, d_hat)
+        if bilateral is not None:  # the master feels the estimate named estimate_felt
+            felt = observer.felt if isinstance(observer, ObserverSet) else d_hat
+            master.joint_torque_c = bilateral.torque_c(k, x_m, x, felt)
         qdd_m = master.acceleration_c(t, force)
         if linked is None:
             tau = controller.torque_c(q, qd, x_m[:n], x_m[n:], qdd_m, d_hat)

@@ -13,6 +13,13 @@ Samples further apart than ``gap_timeout_s`` restart the observer from the
 current state with ``reset(q, q̇, d̂_last)``, so the estimate does not jump. ``L`` is live:
 an invalid value is rejected with the core's message; a valid one re-bases δ (no jump in d̂).
 An estimate that is non-finite or has a norm above ``max_estimate_Nm`` is fatal.
+
+``observer`` (``ndob | momentum | both``) chooses what runs on the samples, through the
+core's :class:`~teleop_ndob_ros.core.momentum.ObserverSet`: the NDOB, the generalized
+momentum observer (gain ``momentum_gain``) or both. ``ndob/disturbance_estimate`` carries the
+one the TTC cancels (``estimate_used``), ``ndob/feedback_estimate`` the one the master feels
+(``feedback_estimate``) on every sample, and with ``both`` ``ndob/estimates/<observer>``
+each one's own (docs/bilateral.md).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from sensor_msgs.msg import JointState
 
 from .. import topics
 from ..core.errors import CoreError, DivergenceError
+from ..core.momentum import MomentumObserver, ObserverSet, resolve_estimates
 from ..core.ndob import NonlinearDisturbanceObserver, validate_observer_gain
 from ..params import NdobParams, ParamError
 from ..scenario import matrix, node_model
@@ -55,10 +63,19 @@ class NdobNode(RigNode):
         try:
             # the gain must suit the sample rate (16.8)
             validate_observer_gain(matrix(p.L), model.n, self.h_s)
-            self.observer = NonlinearDisturbanceObserver(model, matrix(p.L),
-                                                         variable_h=not self.lockstep)
+            used, felt = resolve_estimates(p.observer, p.estimate_used, p.feedback_estimate)
+            ndob = (None if p.observer == 'momentum' else
+                    NonlinearDisturbanceObserver(model, matrix(p.L),
+                                                 variable_h=not self.lockstep))
+            momentum = (None if p.observer == 'ndob'
+                        else MomentumObserver(model, p.momentum_gain))
         except CoreError as exc:
-            raise ParamError(f'{self.get_name()}.L = {list(p.L)}: {exc}') from None
+            raise ParamError(f'{self.get_name()}: L = {list(p.L)}, observer = '
+                             f'{p.observer!r}, estimate_used = {p.estimate_used!r}, '
+                             f'feedback_estimate = {p.feedback_estimate!r}, momentum_gain = '
+                             f'{p.momentum_gain}: {exc}') from None
+        self.observer = ObserverSet(ndob, momentum, used, felt=felt, keep_history=False)
+        self._ndob = ndob
         self.gap_ns = int(round(p.gap_timeout_s * 1e9))
         self._max_sq = p.max_estimate_Nm ** 2
         self.d_hat: np.ndarray | None = None
@@ -68,9 +85,14 @@ class NdobNode(RigNode):
         self.resets = 0
         self._reader = JointStateReader(self.common.joints)
         self._stamps = StampCheck()
-        self._pub = self.create_publisher(JointState, topics.DISTURBANCE_ESTIMATE.name,
-                                          pub_qos(topics.DISTURBANCE_ESTIMATE))
-        self._out = JointStateWriter(JointState, self.common.joints, fields=('effort',))
+        # (topic, publisher, writer, which estimate): the TTC's last, as it closes the step
+        outs = [(topics.FEEDBACK_ESTIMATE, felt)]
+        if p.observer == 'both':
+            outs += [(topics.OBSERVER_ESTIMATES[k], k) for k in self.observer.members]
+        outs.append((topics.DISTURBANCE_ESTIMATE, used))
+        self._outs = [(t.name, self.create_publisher(JointState, t.name, pub_qos(t)),
+                       JointStateWriter(JointState, self.common.joints, fields=('effort',)),
+                       k) for t, k in outs]
         # tags the estimate for the ttc, takes slave states only from the rig (nodes/auth.py)
         self.auth = NodeAuth(self)
         self._slave_auth = self.auth.verifier(topics.SLAVE_STATE.name)
@@ -96,7 +118,7 @@ class NdobNode(RigNode):
             d_hat = obs.reset(q, qd)
         elif stamp - self.last_stamp_ns > self.gap_ns:
             gap = (stamp - self.last_stamp_ns) / 1e9
-            d_hat = obs.reset(q, qd, self.d_hat)
+            d_hat = obs.reset(q, qd, True)  # every observer from its own last estimate
             self.resets += 1
             self.warn_throttled(('observer', 'gap'),
                                 f'{gap:.6f} s since the previous slave sample (> gap_timeout_s '
@@ -104,26 +126,30 @@ class NdobNode(RigNode):
                                 f'the current state, estimate kept')
         else:
             d_hat = obs.update(q, qd, effort, (stamp - self.last_stamp_ns) / 1e9)
-        sq = float(d_hat @ d_hat)  # NaN and inf propagate: one test covers both
-        if not sq <= self._max_sq:
-            raise DivergenceError(
-                f'disturbance estimate {d_hat.tolist()} N m at t = '
-                f'{self.t_of_stamp(stamp):.6f} s is non-finite or beyond '
-                f'max_estimate_Nm = {self.params.max_estimate_Nm}')
+        estimates = {k: np.array(v, dtype=float) for k, v in obs.last.items()}
+        for name, est in estimates.items():
+            sq = float(est @ est)  # NaN and inf propagate: one test covers both
+            if not sq <= self._max_sq:
+                raise DivergenceError(
+                    f'disturbance estimate ({name}) {est.tolist()} N m at t = '
+                    f'{self.t_of_stamp(stamp):.6f} s is non-finite or beyond '
+                    f'max_estimate_Nm = {self.params.max_estimate_Nm}')
         self.d_hat = d_hat
         self.last_stamp_ns = stamp
         self._q, self._qd = q, qd
-        msg = self._out.write(stamp, effort=d_hat)
-        self.auth.tag_joint_state(topics.DISTURBANCE_ESTIMATE.name, self._out, stamp)
-        self._pub.publish(msg)
+        for topic, pub, out, which in self._outs:
+            msg = out.write(stamp, effort=estimates[which])
+            self.auth.tag_joint_state(topic, out, stamp)
+            pub.publish(msg)
 
     def check_live_params(self, values: dict[str, Any]) -> None:
         if 'L' in values:
-            validate_observer_gain(values['L'], self.observer.n, self.h_s)
+            validate_observer_gain(values['L'], len(self.common.joints), self.h_s)
 
     def apply_live_params(self, values: dict[str, Any]) -> None:
-        if 'L' in values:
-            self.observer.set_gain(values['L'], self._q, self._qd, h_s=self.h_s)
+        # L is the NDOB's: with observer 'momentum' it is kept for a later start only
+        if 'L' in values and self._ndob is not None:
+            self._ndob.set_gain(values['L'], self._q, self._qd, h_s=self.h_s)
 
     def diagnostic_values(self) -> dict[str, str]:
         out = {'observer_restarts': str(self.resets), **self.auth.diagnostic_values()}

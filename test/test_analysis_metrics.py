@@ -83,9 +83,10 @@ def test_bag_holds_the_graph_topics_stamps_and_values(short_run: tuple[Any, Any,
     assert stamps[0] == 1_000_000_000 and stamps[1] - stamps[0] == 1_000_000
     with BagReader(bag) as r:
         assert not r.incomplete, r.problems
+        recorded = (*topics.GRAPH_TOPICS, topics.FEEDBACK_ESTIMATE)  # as the ndob publishes
         assert {t: r.topics[t].type_name for t in r.topics} == {
-            '/' + t.name.lstrip('/'): t.type_name for t in topics.GRAPH_TOPICS}
-        for t in topics.GRAPH_TOPICS:
+            '/' + t.name.lstrip('/'): t.type_name for t in recorded}
+        for t in recorded:
             if t is not topics.DIAGNOSTICS:
                 assert r.topics['/' + t.name.lstrip('/')].message_count == n
         m = r.joint_states('master/joint_states')

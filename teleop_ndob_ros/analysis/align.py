@@ -44,6 +44,10 @@ from .segments import Gains, Segment, gain_changes, split_segments
 
 #: The topics the metrics read (``slave/disturbance`` only where the slave is simulated).
 METRIC_TOPICS = (tp.MASTER_STATE, tp.SLAVE_STATE, tp.DISTURBANCE, tp.DISTURBANCE_ESTIMATE)
+#: Each observer's own estimate (``ndob.observer: both``), aligned when the bag has it.
+ESTIMATE_TOPICS = {'ndob': tp.ESTIMATE_NDOB, 'momentum': tp.ESTIMATE_MOMENTUM}
+#: ... and the one the master is sent (every bag of the ``ndob`` node since it has it).
+_OPTIONAL_TOPICS = {**ESTIMATE_TOPICS, 'feedback': tp.FEEDBACK_ESTIMATE}
 #: A slave (estimate, disturbance) interval longer than this many of its median intervals
 #: is a gap: master samples inside it are not aligned.
 GAP_FACTOR = 3.0
@@ -102,6 +106,14 @@ class AlignedRun:
     slave_timing: dict[str, Any] = field(default_factory=dict)
     tau_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tau: np.ndarray | None = None
+    #: each observer's estimate by name (``'ndob'``, ``'momentum'``), N m, on the rows: from
+    #: ``ndob/estimates/*`` (``observer: both``), or ``d_hat`` for a run of the momentum
+    #: observer alone; empty for the NDOB alone (``d_hat`` is its estimate)
+    estimates: dict[str, np.ndarray] = field(default_factory=dict)
+    #: the master's velocity, rad/s (None when not recorded), and the estimate the master
+    #: is sent (``ndob/feedback_estimate``, N m; None in a bag without it)
+    qd_m: np.ndarray | None = None
+    feedback_estimate: np.ndarray | None = None
 
 
 def rig_from_params_yaml(text: str, *, source: str) -> RigParams:
@@ -232,6 +244,11 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
                 continue
             raise AnalysisError(f'{path}: topic {topic.name} has no messages')
         series[topic.name] = s
+    for topic in _OPTIONAL_TOPICS.values():  # optional: ndob/estimates/* with 'both'
+        if topic.name in {t.lstrip('/') for t in reader.topics}:
+            s = reader.joint_states(topic.name)
+            if len(s.stamp_ns):
+                series[topic.name] = s
     rig = info.rig
     master, slave = series[tp.MASTER_STATE.name], series[tp.SLAVE_STATE.name]
     if info.foreign:
@@ -247,6 +264,10 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
                 'd_hat': tp.DISTURBANCE_ESTIMATE.name}
     if have_d:
         topic_of['d'] = tp.DISTURBANCE.name
+    for name, topic in _OPTIONAL_TOPICS.items():
+        if topic.name in series:
+            topic_of[f'est_{name}'] = topic.name
+            field_of[f'est_{name}'] = 'effort'
     cols: dict[str, np.ndarray] = {}
     stamps: dict[str, np.ndarray] = {}
     rows: dict[str, np.ndarray] = {}
@@ -267,7 +288,7 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
     out: dict[str, np.ndarray] = {'q_m': cols['q_m'][rows['q_m']]}
     gaps: dict[str, int] = {}
     slave_exact = ok
-    for key in ('q', 'd_hat', 'd'):
+    for key in ('q', 'd_hat', 'd', *(k for k in topic_of if k.startswith('est_'))):
         if key not in topic_of:
             continue
         gaps[key] = gap_limit_ns(stamps[key])
@@ -314,10 +335,18 @@ def aligned_run(reader: BagReader, info: RunInfo | None = None) -> AlignedRun:
     segments = split_segments(initial, gain_changes(reader), ref_log, t,
                               since='package defaults' if info.foreign else 'run record')
     tau_t, tau = _commands(reader, ref_log, t)
+    estimates = {k[4:]: v for k, v in out.items() if k[4:] in ESTIMATE_TOPICS}
+    qd_m = (None if master.velocity.shape[1] == 0 else
+            _columns(master, 'velocity', master_j, topic=tp.MASTER_STATE.name, path=path,
+                     by_order_ok=info.foreign, notes=[])[rows['q_m']][ok])
+    if not estimates and rig.ndob.observer == 'momentum':
+        estimates['momentum'] = out['d_hat']
     return AlignedRun(info=info, k=k, t=t, q_m=out['q_m'], q=out['q'], d=out.get('d'),
                       d_hat=out['d_hat'], notes=notes, log_ns=ref_log, segments=segments,
                       alignment=alignment, slave_timing=_slave_timing(slave, slave_stamps),
-                      tau_t=tau_t, tau=tau)
+                      tau_t=tau_t, tau=tau, estimates=estimates,
+                      qd_m=qd_m,
+                      feedback_estimate=out.get('est_feedback'))
 
 
 def _slave_timing(slave: JointStateSeries, stamps: np.ndarray) -> dict[str, Any]:

@@ -3,7 +3,8 @@
 * :func:`bilateral_metrics`: from a :class:`~teleop_ndob_ros.core.simulation.SimResult`, the
   force the operator feels against the disturbance the slave meets (RMS, correlation,
   :func:`~teleop_ndob_ros.core.metrics.transparency_metrics`) and, when the momentum observer
-  ran, its estimation error beside the NDOB's.
+  ran, its estimation error beside the NDOB's; :func:`impedance_metrics`, the impedance
+  the operator perceives.
 * :func:`tdpa_comparison` and :func:`plot_tdpa`: the spring-wall case of
   ``test/test_core_bilateral.py`` at several round-trip delays, without and with the
   passivity controller; per joint the master angle, the observed energy ``W`` and the
@@ -22,7 +23,7 @@ import numpy as np
 
 from ..core.bilateral import FeedbackSetup, JointSpring
 from ..core.errors import DivergenceError
-from ..core.metrics import error_metrics, transparency_metrics
+from ..core.metrics import ESTIMATION_KEYS, error_metrics, impedance_fit, transparency_metrics
 from ..core.profiles import Constant
 from ..core.simulation import LoopSetup, SimResult, simulate_discrete
 
@@ -31,7 +32,7 @@ def bilateral_metrics(res: SimResult, *, feedback_gain: float | None, t_from_s: 
                       ) -> dict[str, Any]:
     """The transparency block (with feedback) and each observer's estimation error (when
     the loop ran more than the NDOB); empty when the run had neither."""
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = {'impedance': impedance_metrics(res, t_from_s=t_from_s)}
     if feedback_gain is not None and 'tau_felt' in res.extras:
         out['transparency'] = transparency_metrics(res.extras['tau_felt'], res.d,
                                                    feedback_gain, t=res.t, t_from_s=t_from_s)
@@ -41,9 +42,34 @@ def bilateral_metrics(res: SimResult, *, feedback_gain: float | None, t_from_s: 
         est = res.extras.get(f'd_hat_{name}')
         if est is not None:
             m = error_metrics(res.t, res.q_m, res.q, res.d, est, t_from_s=t_from_s)
-            out[f'estimation_{name}'] = {k: m[k] for k in ('estimation_rms', 'estimation_max',
-                                                           'estimation_norm_max')}
+            out[f'estimation_{name}'] = {k: m[k] for k in ESTIMATION_KEYS}
     return out
+
+
+def felt_estimate(res: SimResult) -> np.ndarray:
+    """The estimate the master was sent (``estimate_felt``): ``d̂`` unless the observer set
+    named another."""
+    name = res.meta.get('estimate_felt')
+    return res.extras.get(f'd_hat_{name}', res.d_hat)
+
+
+def impedance_metrics(res: SimResult, *, t_from_s: float) -> dict[str, Any]:
+    """The impedance the operator perceives (:func:`~..core.metrics.impedance_fit`):
+
+    * ``perceived``: the felt torque ``τ_felt`` against the master's ``q``, ``q̇`` (None
+      without force feedback); transparent: ``K_f K_e``, ``K_f B_e``. The low-frequency
+      model: the master's own inertia (``M ω²`` beside ``K``) is left out, as a slow motion
+      cannot tell it from a stiffness (``q̈ = -ω² q``);
+    * ``rendered``: the estimate the master is sent (``ndob/feedback_estimate``) against
+      the master's ``q``, ``q̇``: the environment as the slave side renders it per unit of
+      ``K_f`` (``K_e``, ``B_e`` when transparent), the part a bag always has.
+    """
+    felt = res.extras.get('tau_felt')
+    return {
+        'perceived': None if felt is None else impedance_fit(
+            felt, res.q_m, res.qd_m, t=res.t, t_from_s=t_from_s),
+        'rendered': impedance_fit(felt_estimate(res), res.q_m, res.qd_m, t=res.t,
+                                  t_from_s=t_from_s)}
 
 
 def spring_wall_setup(base: LoopSetup, *, gain: float, round_trip_steps: int, tdpa: str,

@@ -25,7 +25,7 @@ import numpy as np
 from .. import topics as tp
 from ..bag.reader import BagReader
 from ..core.grid import period_ns_for
-from ..core.metrics import signal_summary
+from ..core.metrics import ESTIMATION_KEYS, error_metrics, impedance_fit, signal_summary
 from ..scenario import bounds_for, metrics_object
 from .align import METRIC_TOPICS, AlignedRun, RunInfo, aligned_run, rig_from_params_yaml, run_info
 from .errors import AnalysisError
@@ -152,7 +152,26 @@ def _run_metrics(run: AlignedRun, t_from_s: float | None, extra: dict[str, Any],
     m['slave_timing'] = dict(run.slave_timing)
     m['commands'] = _summary(run.tau_t, run.tau, t_from)
     m['estimate'] = _summary(run.t, run.d_hat, t_from)
+    m.update(observer_errors(run, float(m['t_from_s'])))
+    felt = run.feedback_estimate  # the torque felt is not in the bag: perceived unknown
+    m['impedance'] = {'perceived': None, 'rendered': None if felt is None or run.qd_m is None
+                      else impedance_fit(felt, run.q_m, run.qd_m, t=run.t,
+                                         t_from_s=float(m['t_from_s']))}
     return m
+
+
+def observer_errors(run: AlignedRun, t_from_s: float) -> dict[str, Any]:
+    """``estimation_<observer>`` for each observer's own estimate in the bag (the keys and
+    values of ``simulate``'s, :func:`~.bilateral.bilateral_metrics`); None values without
+    a recorded disturbance."""
+    out: dict[str, Any] = {}
+    for name, est in run.estimates.items():
+        if run.d is None:
+            out[f'estimation_{name}'] = dict.fromkeys(ESTIMATION_KEYS)
+            continue
+        e = error_metrics(run.t, run.q_m, run.q, run.d, est, t_from_s=t_from_s)
+        out[f'estimation_{name}'] = {k: e[k] for k in ESTIMATION_KEYS}
+    return out
 
 
 def _all(values: list[bool | None]) -> bool | None:

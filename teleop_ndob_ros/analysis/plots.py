@@ -185,16 +185,26 @@ def _finish(fig: Any, axes: Any, title: str, ylabels: Sequence[str]) -> None:
     axes[-1].set_xlabel('t [s]', fontsize=9)
 
 
+#: Figure 4's line per observer: label, colour, style.
+_OBSERVER_LINES = {'ndob': ('NDOB', 'C0', '-'), 'momentum': ('momentum', 'C1', '--')}
+
+
 def figure_4(runs: Runs, *, dpi: float, t_from: float) -> Any:
-    """Disturbance (dotted) and its estimate (solid), per joint."""
+    """Disturbance (dotted) and its estimate (solid), per joint; with both observers in the
+    bag (``ndob.observer: both``) each one's estimate (NDOB solid, momentum dashed)."""
     r = runs.with_ndob or runs.any
     fig, axes = _new_figure(dpi, _joints(runs))
     tag = '' if runs.with_ndob else ' (run without NDOB in the loop)'
+    own = r.info.rig.ndob.observer
+    lines = (r.estimates if len(r.estimates) > 1
+             else {own if own in _OBSERVER_LINES else 'ndob': r.d_hat})
     for j, ax in enumerate(axes):
         if r.d is not None:  # None for a real slave: the disturbance is unknown
             _line(ax, r.t, r.d[:, j], t_from, color='k', linestyle=':', label=f'$d_{j + 1}$')
-        _line(ax, r.t, r.d_hat[:, j], t_from, color='C0', linestyle='-',
-              label=f'$\\hat d_{j + 1}$ (NDOB){tag}')
+        for name, est in lines.items():
+            label, color, style = _OBSERVER_LINES[name]
+            _line(ax, r.t, est[:, j], t_from, color=color, linestyle=style,
+                  label=f'$\\hat d_{j + 1}$ ({label}){tag}')
     no_d = NO_D_TAG if r.d is None else ''
     _mark_changes(axes, runs, t_from)
     _finish(fig, axes, _title(4, 'Disturbance estimation', runs, t_from, no_d),

@@ -16,6 +16,8 @@ What each topic carries for sample ``k`` (the content strings of :mod:`teleop_nd
 * ``slave/joint_states``: ``q_k``, ``q̇_k``, effort = the torque applied over the last
   period, ``τ_applied,k-1`` (0 at ``k = 0``);
 * ``slave/disturbance``: ``d(t_k)`` (N m) in effort;
+* ``ndob/feedback_estimate``: the estimate the master is sent (N m) in effort, and with
+  ``ndob.observer: both`` ``ndob/estimates/{ndob,momentum}``, each observer's own;
 * ``ndob/disturbance_estimate``: ``d̂_k`` (N m) in effort;
 * ``slave/effort_controller/commands``: ``τ_k`` (N m);
 * ``diagnostics``: one status per second of sim time (the offline run has no timing to report).
@@ -45,6 +47,7 @@ from ..core.simulation import SimResult
 from ..params import RigParams
 from ..run_record import params_yaml_text, run_record  # noqa: F401  (their old home)
 from ..scenario import rig_models
+from .bilateral import felt_estimate
 
 #: Run record keys this module writes and :mod:`.metrics` reads.
 PARAMS_YAML_KEY = 'params_yaml'
@@ -119,6 +122,10 @@ def sample_messages(res: SimResult, rig: RigParams, *, fast: bool = True
         (tp.MASTER_STATE, js(master_names, full), True, [res.q_m, res.qd_m, master_effort]),
         (tp.SLAVE_STATE, js(slave_names, full), True, [res.q, res.qd, slave_effort]),
         (tp.DISTURBANCE, js(slave_names, effort_only), True, [res.d]),
+        (tp.FEEDBACK_ESTIMATE, js(slave_names, effort_only), True, [felt_estimate(res)]),
+        *[(tp.OBSERVER_ESTIMATES[name], js(slave_names, effort_only), True,
+           [res.extras[f'd_hat_{name}']]) for name in tp.OBSERVER_ESTIMATES
+          if rig.ndob.observer == 'both' and f'd_hat_{name}' in res.extras],
         (tp.DISTURBANCE_ESTIMATE, js(slave_names, effort_only), True, [res.d_hat]),
         (tp.SLAVE_COMMAND, fa, False, [res.tau]),
     ]
@@ -155,7 +162,8 @@ def record_result(res: SimResult, rig: RigParams, out_dir: str | os.PathLike[str
     m = MessageFactory()
     with BagWriter(out_dir, overwrite=overwrite, custom_data={CLOCK_KEY: 'sim'}) as w:
         ids = {t.name: w.add_topic(_absolute(t.name), t.type_name, qos=qos_spec(t))
-               for t in tp.GRAPH_TOPICS}
+               for t in (*tp.GRAPH_TOPICS, *(t for t, _ in per_sample
+                                             if t in tp.OBSERVER_TOPICS))}
         w.add_run_record(run_record(
             rig, scenario=scenario, argv=argv, timing='offline',
             mode=str(res.meta.get('mode', 'discrete')),

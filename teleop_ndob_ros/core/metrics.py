@@ -41,6 +41,43 @@ def error_metrics(t_s: FloatArray, q_m: FloatArray, q: FloatArray, d: FloatArray
     }
 
 
+#: the per-observer estimation keys (``estimation_ndob``, ``estimation_momentum``)
+ESTIMATION_KEYS = ('estimation_rms', 'estimation_max', 'estimation_norm_max')
+
+
+def impedance_fit(force: FloatArray, q: FloatArray, qd: FloatArray,
+                  qdd: FloatArray | None = None, *, t: FloatArray, t_from_s: float
+                  ) -> dict[str, object]:
+    """The impedance a port shows: the least-squares fit, over ``t >= t_from_s``, of
+    ``force ≈ f_0 - K q - B q̇ (- M q̈)`` (rows samples, columns joints; ``K``, ``B``, ``M``
+    full ``n x n``, the force pushing back positive-definite for a passive spring). The
+    low-frequency transmitted impedance of Lawrence 1993 ("Stability and transparency in
+    bilateral teleoperation", IEEE T-RA 9(5)) and Hashtrudi-Zaad & Salcudean 2001 (IJRR
+    20(6)) in the time domain: a transparent loop shows the environment's ``K``, ``B``.
+
+    :return: ``stiffness_Nm_per_rad`` ``K``, ``damping_Nms_per_rad`` ``B`` (and
+        ``inertia_kgm2`` ``M`` with ``qdd``) as nested lists ``[row][col]``, ``offset_Nm``,
+        and ``r2`` per joint (the share of the force's variance the fit explains).
+    """
+    sel = np.asarray(t) >= t_from_s - 1e-12
+    f = np.asarray(force, dtype=float)[sel]
+    cols = [np.asarray(x, dtype=float)[sel] for x in (q, qd) + (() if qdd is None else (qdd,))]
+    n = f.shape[1]
+    X = np.hstack([np.ones((f.shape[0], 1)), *[-c for c in cols]])
+    if f.shape[0] < X.shape[1] or not (np.isfinite(X).all() and np.isfinite(f).all()):
+        raise ValueError(f'impedance fit: {f.shape[0]} finite samples after t_from_s = '
+                         f'{t_from_s}, expected at least {X.shape[1]}')
+    coef = np.linalg.lstsq(X, f, rcond=None)[0]  # (1 + k n, n): column j explains f_j
+    res = f - X @ coef
+    var = ((f - f.mean(axis=0))**2).sum(axis=0)
+    r2 = [None if v == 0.0 else float(1.0 - (e * e).sum() / v) for e, v in zip(res.T, var)]
+    names = ('stiffness_Nm_per_rad', 'damping_Nms_per_rad', 'inertia_kgm2')
+    out: dict[str, object] = {'offset_Nm': coef[0].tolist(), 'r2': r2}
+    for i in range(len(cols)):
+        out[names[i]] = coef[1 + i * n:1 + (i + 1) * n].T.tolist()  # [row j][col i]
+    return out
+
+
 def transparency_metrics(tau_felt: FloatArray, d: FloatArray, K_f: float, *, t: FloatArray,
                          t_from_s: float) -> dict[str, object]:
     """How well the operator feels the slave's disturbance, per joint over

@@ -309,7 +309,8 @@ def simulate_discrete(setup: LoopSetup) -> SimResult:
     linked = run_loop(setup, master, slave, observer, make_controller(setup), rec, bilateral)
     applied = np.array(rec.applied_rows, dtype=float).reshape(-1, n)
     meta: dict[str, object] = {'mode': 'discrete', 'rate_hz': setup.rate_hz,
-                               'delay_steps': setup.delay_steps}
+                               'delay_steps': setup.delay_steps,
+                               'estimate_felt': setup.estimate_felt or setup.estimate_used}
     if linked is not None:
         meta['master_link'] = linked
     res = SimResult.from_rows(setup.grid.times(), np.array(rec.rows, dtype=float), applied, n,

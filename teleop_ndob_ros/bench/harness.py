@@ -51,7 +51,8 @@ BENCH_KEYS = ('offline_steps_per_s', 'offline_steps_per_s_cpu', 'offline_naive_s
               'sweep_scenario_steps_per_s', 'sweep_scenario_steps_per_s_cpu',
               'lockstep_steps_per_s', 'realtime', 'recorder_msgs_per_s', 'metrics_60s_bag_s',
               'offline_urdf_steps_per_s', 'urdf_kernel_us_per_step', 'urdf_overhead_ratio',
-              'urdf', 'rclpy_roundtrip_us', 'lockstep_efficiency', 'max_rate_hz',
+              'urdf', 'observers', 'rclpy_roundtrip_us', 'lockstep_efficiency',
+              'max_rate_hz',
               'recorder_vs_raw_mcap', 'metrics_vs_anyreader',
               'machine', 'settings', 'errors')
 SWEEP_SIZES = (1, 100, 1000)
@@ -567,6 +568,12 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
         for key in ('offline_urdf_steps_per_s', 'urdf_kernel_us_per_step',
                     'urdf_overhead_ratio'):
             result[key] = urdf[key]
+    say('observers per step (NDOB, momentum, both) beside the loop step')
+    with _part('observers', errors):
+        from .observers import measure_observers
+
+        result['observers'] = measure_observers(paper_loop_setup(st.offline_s / 4)[1],
+                                                repeats=2 if quick else 5)
     say('batched sweeps')
     with _part('sweep', errors):
         wall, cpu = measure_sweep(SWEEP_SIZES, st.sweep_s)
@@ -650,6 +657,14 @@ def markdown(result: dict[str, Any]) -> str:
          f"{_fmt(r.get('urdf_kernel_us_per_step'), '.1f')}; "
          f"{_fmt(r.get('urdf_overhead_ratio'), '.1f')}"),
     ]
+    ob = r.get('observers') or {}
+    per, share = ob.get('us_per_step') or {}, ob.get('share_of_loop') or {}
+    rows.append(('observer CPU us/step: NDOB direct, NDOB, momentum, both (loop step us; '
+                 'share)', ', '.join(_fmt(per.get(v), '.1f') for v in
+                                     ('ndob_direct', 'ndob', 'momentum', 'both'))
+                 + f" ({_fmt(ob.get('loop_us_per_step'), '.1f')}; "
+                 + ', '.join(_fmt(share.get(v), '.2f') for v in
+                             ('ndob_direct', 'ndob', 'momentum', 'both')) + ')'))
     for b in SWEEP_SIZES:
         rows.append((f'sweep N = {b}, scenario-steps/s (wall / CPU)',
                      f"{_fmt(r['sweep_scenario_steps_per_s'].get(str(b)))} / "

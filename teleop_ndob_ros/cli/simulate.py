@@ -32,6 +32,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help='reflect d̂ per joint, or as the tip force through the Jacobians')
     b.add_argument('--tdpa', choices=('off', 'one_port', 'two_port'), default='off',
                    help='time-domain passivity control on the feedback channel')
+    b.add_argument('--intended-path', choices=('model', 'circle'), default='model',
+                   help="the operator's intended motion: the master's own (45) path, or a "
+                   'circle of the hand in task space from its start (URDF arms)')
+    b.add_argument('--circle-radius', type=at.finite_float(0.0, 2.0), default=0.09,
+                   metavar='M', help='--intended-path circle: radius, m (default 0.09)')
+    b.add_argument('--circle-period', type=at.finite_float(0.0, 1e6, lo_open=True),
+                   default=10.0, metavar='S', help='--intended-path circle: one turn, s')
     b.add_argument('--observer', choices=('ndob', 'momentum', 'both'), default=None,
                    help='which observers run on the slave (default: ndob.observer)')
     b.add_argument('--estimate-used', choices=('ndob', 'momentum'), default=None,
@@ -95,14 +102,18 @@ def bilateral_setup(setup: Any, args: argparse.Namespace) -> Any:
     import dataclasses
 
     from ..core.bilateral import FeedbackSetup
+    from ..core.human import CirclePath
 
     fb = None
+    circle = (None if args.intended_path == 'model'
+              else CirclePath(radius_m=args.circle_radius, period_s=args.circle_period))
     if args.feedback_gain is not None:
         fb = FeedbackSetup(gain=args.feedback_gain, delay_steps=args.feedback_delay_steps,
-                           tdpa=args.tdpa, space=args.feedback_space)
-    elif args.tdpa != 'off' or args.feedback_delay_steps:
-        raise CliError('--tdpa and --feedback-delay-steps act on the feedback channel: '
-                       'expected --feedback-gain too')
+                           tdpa=args.tdpa, space=args.feedback_space, intended=circle)
+    elif args.tdpa != 'off' or args.feedback_delay_steps or circle is not None:
+        raise CliError('--tdpa, --feedback-delay-steps and --intended-path act on the '
+                       'bilateral loop: expected --feedback-gain too (0: the operator model '
+                       'without feedback)')
     return dataclasses.replace(setup, feedback=fb)
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import CoreError, OutOfRangeError
 from .grid import SampleGrid
-from .human import HumanArm, HumanArmParams
+from .human import CirclePath, HumanArm, HumanArmParams
 from .linalg import Vec, join, split
 from .link import LinkModel, LinkSettings
 from .robot import RobotModel
@@ -60,6 +60,9 @@ class FeedbackSetup:
     #: the slave→master link (:mod:`.link`) instead of the delay line; ``link_seed`` its seed
     link: LinkSettings | None = None
     link_seed: int = 0
+    #: the operator's intended hand path in task space (:class:`~.human.CirclePath`); None:
+    #: the master's own (45) path (:func:`~.human.reference_path`)
+    intended: CirclePath | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.gain <= 10.0:

@@ -13,7 +13,10 @@ identified, "Human hand impedance characteristics during maintained posture", Bi
 under the paper's (45) force (:func:`reference_path`), and ``F_ff`` is (45) itself: with no
 force feedback the impedance term is exactly zero at every sample and the loop is today's,
 bit for bit. Feedback then pushes the master off that path and the operator's impedance
-resists: what the hand feels is the reaction ``τ_felt = -Jᵀ (F_h - F_ff)``.
+resists: what the hand feels is the reaction ``τ_felt = -Jᵀ (F_h - F_ff)``. For URDF arms
+the intended path may instead be given in task space (:class:`CirclePath`: a circle from the
+hand's start, through the master's own forward kinematics); the impedance then pulls the
+hand onto it, and the loop is no longer today's at ``K_f = 0``.
 
 Values (:class:`HumanArmParams`): hand stiffness in posture maintenance is a few hundred N/m
 and hand viscosity of the order of 10 N s/m in the horizontal plane (Tsuji et al. 1995;
@@ -29,6 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import OutOfRangeError
 from .grid import SampleGrid
 from .linalg import Vec, join, split
 from .plant import SimulatedArm
@@ -77,17 +81,68 @@ def reference_path(master: RobotModel, q0: FloatArray, qd0: FloatArray, force: P
     return ReferencePath(q=rows[:, :n], qd=rows[:, n:])
 
 
+@dataclass(frozen=True)
+class TaskPath:
+    """The intended hand path in task space at every sample: ``x`` (m) and ``ẋ`` (m/s),
+    ``(steps + 1, m)`` each, ``m`` the master's task dimension."""
+
+    x: FloatArray
+    xd: FloatArray
+
+
+@dataclass(frozen=True)
+class CirclePath:
+    """An intended circle of the hand (a task-space path for URDF arms, issue item 1): it
+    starts at the hand's start ``x_0 = FK(q_0)`` (the master's own forward kinematics:
+    Pinocchio for a :class:`~.urdf.UrdfArm`), centre ``x_0 - r e_a``, in the plane of task
+    axes ``(a, b)``, one turn per ``period_s``, counter-clockwise from ``+e_b``::
+
+        x_d(t) = x_0 + r ((cos ωt - 1) e_a + sin ωt e_b),   ẋ_d = r ω (-sin ωt e_a + cos ωt e_b)
+    """
+
+    radius_m: float = field(default=0.09, metadata={
+        'description': 'radius of the intended circle (m)', 'range': (0.0, 2.0)})
+    period_s: float = field(default=10.0, metadata={
+        'description': 'one turn of the intended circle (s)', 'range': (1e-3, 1e6)})
+    axes: tuple[int, int] = (0, 1)
+
+    def build(self, master: RobotModel, q0: FloatArray, grid: SampleGrid) -> TaskPath:
+        """The path on ``grid`` for a master starting at ``q0``."""
+        x0 = np.asarray(master.forward_kinematics(np.asarray(q0, dtype=float)), dtype=float)
+        a, b = self.axes
+        if not (0 <= a < x0.size and 0 <= b < x0.size and a != b):
+            raise OutOfRangeError(f'circle axes {self.axes}: expected two distinct task axes '
+                                  f'of the master, 0 to {x0.size - 1}')
+        if not (self.radius_m >= 0.0 and self.period_s > 0.0):
+            raise OutOfRangeError(f'circle radius_m = {self.radius_m}, period_s = '
+                                  f'{self.period_s}: expected >= 0 m and > 0 s')
+        t = grid.times()
+        w = 2.0 * np.pi / self.period_s
+        x = np.tile(x0, (t.size, 1))
+        xd = np.zeros_like(x)
+        x[:, a] += self.radius_m * (np.cos(w * t) - 1.0)
+        x[:, b] += self.radius_m * np.sin(w * t)
+        xd[:, a] = -self.radius_m * w * np.sin(w * t)
+        xd[:, b] = self.radius_m * w * np.cos(w * t)
+        return TaskPath(x=x, xd=xd)
+
+
 class HumanArm:
     """The impedance term of the operator's force (module docstring) at each sample.
 
     :param master: the master's model (its forward kinematics and Jacobian).
     :param params: ``K_h``, ``B_h``.
-    :param path: the intended joint path; the hand path is its forward kinematics.
+    :param path: the intended joint path (the hand path is its forward kinematics), or the
+        intended hand path itself (:class:`TaskPath`).
     """
 
-    def __init__(self, master: RobotModel, params: HumanArmParams, path: ReferencePath) -> None:
+    def __init__(self, master: RobotModel, params: HumanArmParams,
+                 path: ReferencePath | TaskPath) -> None:
         self.params = params
         self.path = path
+        self._task = (tuple(tuple(r) for r in path.x.tolist()),
+                      tuple(tuple(r) for r in path.xd.tolist())) if isinstance(
+                          path, TaskPath) else None
         self._fk_c = component_form(master, 'forward_kinematics')
         self._jac_c = component_form(master, 'jacobian')
 
@@ -102,7 +157,11 @@ class HumanArm:
         ``k`` and the task-space force ``F_imp = K_h (x_d - x) + B_h (ẋ_d - ẋ)``, N m and N."""
         p = self.params
         x, xd, J = self._hand(q, qd)
-        xr, xdr, _ = self._hand(split(self.path.q[k]), split(self.path.qd[k]))
+        if self._task is not None:
+            xr, xdr = self._task[0][k], self._task[1][k]
+        else:
+            assert isinstance(self.path, ReferencePath)
+            xr, xdr, _ = self._hand(split(self.path.q[k]), split(self.path.qd[k]))
         F = tuple([p.stiffness_N_per_m * (a - b) + p.damping_Ns_per_m * (c - d)
                    for a, b, c, d in zip(xr, x, xdr, xd)])
         tau = tuple([sum(J[i][j] * F[i] for i in range(len(F))) for j in range(len(q))])

@@ -46,6 +46,8 @@
       <profiles>
         <profile ns="/" node="ndob">
           <topics publish="ALLOW"><topic>ndob/disturbance_estimate</topic>
+            <topic>ndob/feedback_estimate</topic><topic>ndob/estimates/ndob</topic>
+            <topic>ndob/estimates/momentum</topic>
             <topic>diagnostics</topic><topic>rosout</topic><topic>parameter_events</topic>
           </topics>
           <topics subscribe="ALLOW"><topic>slave/joint_states</topic><topic>clock</topic>

@@ -22,4 +22,4 @@ def test_observer_bench_reports_every_variant_beside_the_loop_step() -> None:
                   lockstep_steps_per_s={lay: {'events': None}
                                         for lay in ('per-node', 'sides', 'single')},
                   realtime={})
-    assert 'observer CPU us/step' in markdown(result)
+    assert 'observer CPU us/step, paper' in markdown(result)

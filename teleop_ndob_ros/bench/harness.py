@@ -574,6 +574,11 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
 
         result['observers'] = measure_observers(paper_loop_setup(st.offline_s / 4)[1],
                                                 repeats=2 if quick else 5)
+    with _part('observers_urdf', errors):  # Cᵀq̇ from Pinocchio's Coriolis matrix
+        from .observers import measure_observers
+
+        ur5 = paper_loop_setup(st.offline_s / 20, scenario='ur5_payload')[1]
+        (result['observers'] or {})['urdf'] = measure_observers(ur5, repeats=2 if quick else 5)
     say('batched sweeps')
     with _part('sweep', errors):
         wall, cpu = measure_sweep(SWEEP_SIZES, st.sweep_s)
@@ -658,13 +663,14 @@ def markdown(result: dict[str, Any]) -> str:
          f"{_fmt(r.get('urdf_overhead_ratio'), '.1f')}"),
     ]
     ob = r.get('observers') or {}
-    per, share = ob.get('us_per_step') or {}, ob.get('share_of_loop') or {}
-    rows.append(('observer CPU us/step: NDOB direct, NDOB, momentum, both (loop step us; '
-                 'share)', ', '.join(_fmt(per.get(v), '.1f') for v in
-                                     ('ndob_direct', 'ndob', 'momentum', 'both'))
-                 + f" ({_fmt(ob.get('loop_us_per_step'), '.1f')}; "
-                 + ', '.join(_fmt(share.get(v), '.2f') for v in
-                             ('ndob_direct', 'ndob', 'momentum', 'both')) + ')'))
+    for arm, fig in (('paper', ob), ('UR5', ob.get('urdf') or {})):
+        per, share = fig.get('us_per_step') or {}, fig.get('share_of_loop') or {}
+        rows.append((f'observer CPU us/step, {arm}: NDOB direct, NDOB, momentum, both (loop '
+                     'step us; share)', ', '.join(_fmt(per.get(v), '.1f') for v in
+                                                  ('ndob_direct', 'ndob', 'momentum', 'both'))
+                     + f" ({_fmt(fig.get('loop_us_per_step'), '.1f')}; "
+                     + ', '.join(_fmt(share.get(v), '.2f') for v in
+                                 ('ndob_direct', 'ndob', 'momentum', 'both')) + ')'))
     for b in SWEEP_SIZES:
         rows.append((f'sweep N = {b}, scenario-steps/s (wall / CPU)',
                      f"{_fmt(r['sweep_scenario_steps_per_s'].get(str(b)))} / "

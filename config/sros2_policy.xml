@@ -13,10 +13,12 @@
     <enclave path="/teleop/human_force">
       <profiles>
         <profile ns="/" node="human_force">
-          <topics publish="ALLOW"><topic>human/force</topic><topic>diagnostics</topic>
-            <topic>rosout</topic><topic>parameter_events</topic></topics>
-          <topics subscribe="ALLOW"><topic>clock</topic><topic>rig/start_time</topic>
+          <topics publish="ALLOW"><topic>human/force</topic><topic>human/felt_torque</topic>
+            <topic>diagnostics</topic><topic>rosout</topic><topic>parameter_events</topic>
           </topics>
+          <!-- master/joint_states: the operator impedance of a bilateral run -->
+          <topics subscribe="ALLOW"><topic>clock</topic><topic>rig/start_time</topic>
+            <topic>master/joint_states</topic></topics>
         </profile>
       </profiles>
     </enclave>
@@ -24,10 +26,14 @@
       <profiles>
         <profile ns="/" node="master_sim">
           <topics publish="ALLOW"><topic>master/joint_states</topic>
-            <topic>master/joint_accelerations</topic><topic>diagnostics</topic>
+            <topic>master/joint_accelerations</topic><topic>master/feedback_torque</topic>
+            <topic>master/feedback/energy</topic><topic>master/feedback/damping</topic>
+            <topic>master/feedback/dissipated</topic><topic>diagnostics</topic>
             <topic>rosout</topic><topic>parameter_events</topic></topics>
+          <!-- ndob/feedback_estimate, human/felt_torque: force feedback (docs/bilateral.md) -->
           <topics subscribe="ALLOW"><topic>human/force</topic><topic>clock</topic>
-            <topic>rig/start_time</topic><topic>slave/joint_states</topic></topics>
+            <topic>rig/start_time</topic><topic>slave/joint_states</topic>
+            <topic>ndob/feedback_estimate</topic><topic>human/felt_torque</topic></topics>
         </profile>
       </profiles>
     </enclave>
@@ -46,6 +52,8 @@
       <profiles>
         <profile ns="/" node="ndob">
           <topics publish="ALLOW"><topic>ndob/disturbance_estimate</topic>
+            <topic>ndob/feedback_estimate</topic><topic>ndob/estimates/ndob</topic>
+            <topic>ndob/estimates/momentum</topic>
             <topic>diagnostics</topic><topic>rosout</topic><topic>parameter_events</topic>
           </topics>
           <topics subscribe="ALLOW"><topic>slave/joint_states</topic><topic>clock</topic>

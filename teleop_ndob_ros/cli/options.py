@@ -9,8 +9,10 @@ from typing import Any
 
 from .. import argtypes as at
 from ..config import load_config, resolve, sample_grid
+from ..core.errors import OutOfRangeError
+from ..core.momentum import OBSERVERS, resolve_estimates
 from ..core.tdpa import TDPA_MODES
-from ..params import CommonParams, FeedbackParams, RigParams, flat_fields
+from ..params import ESTIMATES, CommonParams, FeedbackParams, RigParams, flat_fields
 from .errors import CliError
 from .output import eprint
 
@@ -75,6 +77,34 @@ def feedback_overrides(args: argparse.Namespace) -> dict[str, Any]:
             'feedback.space': args.feedback_space}
 
 
+def add_observer_options(g: argparse._ArgumentGroup | argparse.ArgumentParser) -> None:
+    """``--observer --estimate-used --feedback-estimate --momentum-gain`` (``simulate`` and
+    ``run``): ``ndob.*`` (docs/bilateral.md)."""
+    g.add_argument('--observer', choices=OBSERVERS, default=None,
+                   help='which observers run on the slave (default: ndob.observer)')
+    g.add_argument('--estimate-used', choices=ESTIMATES, default=None,
+                   help='the estimate the TTC cancels (default: ndob.estimate_used, the '
+                   'NDOB when it runs)')
+    g.add_argument('--feedback-estimate', choices=ESTIMATES, default=None,
+                   help='the estimate the master feels (default: ndob.feedback_estimate, '
+                   'the one the TTC cancels)')
+    g.add_argument('--momentum-gain', type=at.finite_float(0.0, 1e4, lo_open=True),
+                   default=None, metavar='K_O', help='momentum observer gain, 1/s (default: '
+                   "ndob.momentum_gain, 10: the paper L's natural frequency)")
+
+
+def observer_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``ndob`` overrides of :func:`add_observer_options`' flags; a new ``--observer``
+    resets the two selections to their defaults (which follow it)."""
+    out: dict[str, Any] = {}
+    if getattr(args, 'observer', None) is not None:
+        out = {'observer': args.observer, 'estimate_used': '', 'feedback_estimate': ''}
+    for name in ('estimate_used', 'feedback_estimate', 'momentum_gain'):
+        if getattr(args, name, None) is not None:
+            out[name] = getattr(args, name)
+    return out
+
+
 def rig_from_args(args: argparse.Namespace) -> RigParams:
     """Resolve config + scenario + flags into the run's complete parameter set."""
     common: dict[str, Any] = {}
@@ -91,6 +121,8 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
         overrides['ttc'] = {'use_observer': False}
     if feedback := feedback_overrides(args):
         overrides['master_sim'] = feedback
+    if observers := observer_overrides(args):
+        overrides['ndob'] = observers
     cfg = load_config(args.config)
     if 'duration_s' in common and 't_from_s' not in common:
         # The file's t_from_s is for its own duration: a shorter run keeps its second half.
@@ -102,6 +134,10 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
                    f'scenario t_from_s = {base.common.t_from_s:g}; metrics from '
                    f't = {common["t_from_s"]:g} s (set --t-from to choose)')
     rig = resolve(cfg, args.scenario, overrides)
+    try:
+        resolve_estimates(rig.ndob.observer, rig.ndob.estimate_used, rig.ndob.feedback_estimate)
+    except OutOfRangeError as exc:
+        raise CliError(f'--observer/--estimate-used/--feedback-estimate: {exc}') from None
     c = rig.common
     steps = sample_grid(rig).steps
     if steps < 1:

@@ -10,7 +10,7 @@ from typing import Any
 from .. import argtypes as at
 from .errors import CliError
 from .link import add_link_options
-from .options import add_feedback_options, add_run_options, rig_from_args
+from .options import add_feedback_options, add_observer_options, add_run_options, rig_from_args
 from .output import emit, eprint
 
 
@@ -24,14 +24,14 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_link_options(p)  # the master across a link (docs/network.md)
     b = p.add_argument_group('bilateral (docs/bilateral.md)')
     add_feedback_options(b)
-    b.add_argument('--observer', choices=('ndob', 'momentum', 'both'), default='ndob',
-                   help='which observers run on the slave')
-    b.add_argument('--estimate-used', choices=('ndob', 'momentum'), default=None,
-                   help='the estimate the TTC cancels and the master feels (default: the '
-                   'NDOB when it runs)')
-    b.add_argument('--momentum-gain', type=at.finite_float(0.0, 1e4, lo_open=True), default=10.0,
-                   metavar='K_O', help='momentum observer gain, 1/s (default 10: the '
-                   "paper L's natural frequency)")
+    b.add_argument('--intended-path', choices=('model', 'circle'), default='model',
+                   help="the operator's intended motion: the master's own (45) path, or a "
+                   'circle of the hand in task space from its start (URDF arms)')
+    b.add_argument('--circle-radius', type=at.finite_float(0.0, 2.0), default=0.09,
+                   metavar='M', help='--intended-path circle: radius, m (default 0.09)')
+    b.add_argument('--circle-period', type=at.finite_float(0.0, 1e6, lo_open=True),
+                   default=10.0, metavar='S', help='--intended-path circle: one turn, s')
+    add_observer_options(b)
     p.add_argument('--continuous', action='store_true',
                    help='continuous-time reference (solve_ivp) instead of the sampled loop')
     p.add_argument('--record', metavar='DIR', help='write the run as a rosbag2 MCAP bag')
@@ -79,19 +79,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def bilateral_setup(setup: Any, args: argparse.Namespace) -> Any:
-    """``setup`` with the ``--feedback-*``, ``--tdpa`` and ``--observer`` flags applied."""
+    """``setup`` with ``--intended-path`` applied (the ``--feedback-*`` and ``--tdpa`` flags
+    are in the rig already: :func:`~.options.feedback_overrides`)."""
     import dataclasses
 
-    from ..core.bilateral import FeedbackSetup
+    from ..core.human import CirclePath
 
-    used = args.estimate_used or ('momentum' if args.observer == 'momentum' else 'ndob')
-    fb = None
-    if args.feedback_gain is not None:
-        fb = FeedbackSetup(gain=args.feedback_gain, delay_steps=args.feedback_delay_steps,
-                           tdpa=args.tdpa, space=args.feedback_space)
-    elif args.tdpa != 'off' or args.feedback_delay_steps:
-        raise CliError('--tdpa and --feedback-delay-steps act on the feedback channel: '
-                       'expected --feedback-gain too')
-    return dataclasses.replace(setup, observer=args.observer, estimate_used=used,
-                               momentum_gain=args.momentum_gain,
-                               feedback=fb if fb is not None else setup.feedback)
+    if args.intended_path == 'model':
+        return setup
+    if setup.feedback is None:
+        raise CliError('--intended-path acts on the bilateral loop: expected --feedback-gain '
+                       'too (0: the operator model without feedback)')
+    circle = CirclePath(radius_m=args.circle_radius, period_s=args.circle_period)
+    return dataclasses.replace(setup, feedback=dataclasses.replace(setup.feedback,
+                                                                   intended=circle))

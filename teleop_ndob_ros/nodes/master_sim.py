@@ -22,7 +22,7 @@ Bilateral (``feedback.enabled``, docs/bilateral.md): the master also gets the jo
 :func:`~teleop_ndob_ros.core.simulation.run_loop` applies it: ``τ_h`` the operator's
 impedance (``human/felt_torque`` = ``-τ_h`` from ``human_force``), ``τ_fb`` from
 :meth:`~teleop_ndob_ros.core.bilateral.BilateralMaster.feedback` on the slave's estimate
-``ndob/disturbance_estimate`` and state ``slave/joint_states`` (the loopback path, delayed
+``ndob/feedback_estimate`` and state ``slave/joint_states`` (the loopback path, delayed
 ``feedback.delay_steps`` samples; TDPA per joint on the master side). Lockstep, sample k:
 the state at ``t_k`` is published as soon as the arm is there (it does not depend on the
 torques of sample k); once ``-τ_h,k``, ``d̂_k`` and the slave's sample k are in, ``q̈_m,k``
@@ -149,14 +149,14 @@ class MasterSimNode(RigNode):
         self._fbs_reader = JointStateReader(self.common.joints,
                                             required=('position', 'velocity'))
         self._est_stamps, self._fbs_stamps = StampCheck(), StampCheck()
-        self._est_auth = self.auth.verifier(topics.DISTURBANCE_ESTIMATE.name)
+        self._est_auth = self.auth.verifier(topics.FEEDBACK_ESTIMATE.name)
         self._fbs_auth = self.auth.verifier(topics.SLAVE_STATE.name)
         self._felt_auth = self.auth.verifier(topics.HUMAN_FELT.name)
         self._fb_pubs = {t.name: self.create_publisher(Float64MultiArray, t.name, pub_qos(t))
                          for t in topics.BILATERAL_TOPICS if t is not topics.HUMAN_FELT}
         self._fb_out = Float64ArrayWriter(Float64MultiArray, self.n, MultiArrayDimension)
         for topic, msg_type, fn in (
-                (topics.DISTURBANCE_ESTIMATE, JointState, self._on_estimate),
+                (topics.FEEDBACK_ESTIMATE, JointState, self._on_estimate),
                 (topics.SLAVE_STATE, JointState, self._on_feedback_slave),
                 (topics.HUMAN_FELT, Float64MultiArray, self._on_felt)):
             self.create_subscription(msg_type, topic.name, self.guarded(topic.name, fn),

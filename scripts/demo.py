@@ -3,10 +3,17 @@ paper's Figures 4-7.
 
 The case with the NDOB runs through the ROS graph in lockstep (by default in the fastest
 layout, ``single``: every node a separate rclpy node in one process) and is checked against
-the offline simulator step for step. The case without the NDOB then comes from the offline
+the offline simulator step for step. The case without the NDOB comes from the offline
 simulator (recorded as a bag the same way): the check above shows that the graph and the
-simulator are the same run, and it halves the demo's time. ``--graph-both`` runs both
-cases through the graph. Both bags and the figures go under ``runs/``.
+simulator are the same run. ``--graph-both`` runs both cases through the graph. Both bags
+and the figures go under ``runs/``.
+
+The graph takes one core (one process, one GIL); what does not need the graph runs beside
+it, on the other core, in one worker process: the offline runs (the check's reference and
+the case without the NDOB, its bag and metrics), then, once the graph's bag is closed, the
+figures (matplotlib already imported there), while this process computes the graph run's
+metrics and the check. At the end the demo times a Python loop and projects its own time
+onto the issue's slow reference machine (a 10 M-iteration loop in 1.7-1.9 s).
 
 Run it through ``./scripts/demo`` (which bootstraps .venv). Options pass through, e.g.
 ``./scripts/demo --duration 20 --layout per-node --graph-both``.
@@ -15,61 +22,116 @@ Run it through ``./scripts/demo`` (which bootstraps .venv). Options pass through
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
-
-import numpy as np
-
-from teleop_ndob_ros.analysis.metrics import bag_metrics
-from teleop_ndob_ros.analysis.plots import plot_bags
-from teleop_ndob_ros.analysis.record import record_result
-from teleop_ndob_ros.analysis.run_metrics import analyse_run
-from teleop_ndob_ros.bag.reader import read_joint_states
-from teleop_ndob_ros.cli import eprint, format_metrics_table
-from teleop_ndob_ros.config import load_rig
-from teleop_ndob_ros.core.simulation import simulate_discrete
-from teleop_ndob_ros.graph.layout import LAYOUTS
-from teleop_ndob_ros.graph.runner import run_graph
-from teleop_ndob_ros.scenario import loop_setup
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
+#: the issue's slow reference machine (issue 12): a 10 M-iteration ``for`` loop, s; the
+#: projection uses the slow end of its 1.7-1.9 s
+REFERENCE_LOOP_S = 1.9
+REFERENCE_LOOP_RANGE = '1.7-1.9 s'
+#: the demo's goal on that machine, s
+GOAL_S = 120.0
+_LOOP_N = 2_000_000  # timed, then scaled to 10 M (0.1-0.4 s here)
 
 
-def _graph_case(rig: object, args: argparse.Namespace, bag: Path, label: str
-                ) -> dict[str, object] | None:
+def loop_seconds(n: int = _LOOP_N) -> float:
+    """Wall time of a bare ``for`` loop of ``n`` iterations, scaled to 10 M iterations, s:
+    this machine's Python speed now (its CPU and the share of it a process gets)."""
+    t0 = time.perf_counter()
+    for _ in range(n):
+        pass
+    return (time.perf_counter() - t0) * 10_000_000 / n
+
+
+def _case_rig(scenario: str, common: dict[str, Any], use: bool) -> Any:
+    from teleop_ndob_ros.config import load_rig
+
+    return load_rig(None, scenario, {'common': common, 'ttc': {'use_observer': use}})
+
+
+def _offline_work(scenario: str, common: dict[str, Any], cases: list[tuple[bool, str, str]],
+                  argv: list[str]) -> dict[str, Any]:
+    """The worker's first job: per case ``(use_observer, 'graph'|'offline', bag)``, the
+    offline run; for a graph case its arrays for the check (``bag.offline.npz``), for an
+    offline case its bag and metrics. Then matplotlib is imported for the figures."""
+    import numpy as np
+
+    from teleop_ndob_ros.analysis.metrics import bag_metrics
+    from teleop_ndob_ros.analysis.record import record_result
+    from teleop_ndob_ros.core.simulation import simulate_discrete
+    from teleop_ndob_ros.scenario import loop_setup
+
+    out: dict[str, Any] = {'metrics': {}, 'seconds': {}}
+    for use, how, bag in cases:
+        t0 = time.perf_counter()
+        rig = _case_rig(scenario, common, use)
+        res = simulate_discrete(loop_setup(rig))
+        if how == 'graph':
+            np.savez(f'{bag}.offline.npz', q=res.q, q_m=res.q_m)
+        else:
+            record_result(res, rig, bag, scenario=scenario, overwrite=True, argv=argv)
+            out['metrics'][bag] = dict(bag_metrics(bag))
+            out['steps'] = len(res.t) - 1
+        out['seconds'][bag] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    import matplotlib.figure  # noqa: F401  (warm for _figures_work)
+
+    out['seconds']['matplotlib import'] = time.perf_counter() - t0
+    return out
+
+
+def _figures_work(bags: list[str], out_dir: str) -> tuple[list[str], float]:
+    """The worker's second job: Figures 4-7 of both bags; (paths, seconds)."""
+    from teleop_ndob_ros.analysis.plots import plot_bags
+
+    t0 = time.perf_counter()
+    paths = plot_bags(bags, out_dir)
+    return [str(p) for p in paths], time.perf_counter() - t0
+
+
+def _graph_case(rig: Any, args: argparse.Namespace, bag: Path, label: str
+                ) -> tuple[dict[str, Any], float] | None:
+    """Run the graph; (metrics, steps/s)."""
+    from teleop_ndob_ros.analysis.run_metrics import analyse_run
+    from teleop_ndob_ros.cli import eprint
+    from teleop_ndob_ros.graph.runner import run_graph
+
     eprint(f'demo: {args.scenario} through the graph in lockstep (layout {args.layout}), '
            f'{label} -> {bag}')
-    res = run_graph(rig, scenario=args.scenario, layout=args.layout,  # type: ignore[arg-type]
+    res = run_graph(rig, scenario=args.scenario, layout=args.layout,
                     record_dir=bag, overwrite=True, argv=sys.argv, analyse=analyse_run)
     if not res.ok or res.metrics is None:
         eprint(f'demo: the run failed: {res.error or res.metrics_error}')
         return None
     eprint(f'demo: {res.steps} steps at {res.steps_per_s:,.0f} steps/s '
            f'(real-time factor {res.real_time_factor:.2f})')
-    # The lockstep graph must be the offline simulator, step for step.
-    offline = simulate_discrete(loop_setup(rig))  # type: ignore[arg-type]
-    dq = max(float(np.max(np.abs(read_joint_states(bag, topic).position - ref)))
-             for topic, ref in (('slave/joint_states', offline.q),
-                                ('master/joint_states', offline.q_m)))
-    eprint(f'demo: graph vs offline simulator: max |dq| = {dq:.1e} rad on both arms')
-    return dict(res.metrics)
+    return dict(res.metrics), float(res.steps_per_s)
 
 
-def _offline_case(rig: object, args: argparse.Namespace, bag: Path, label: str
-                  ) -> dict[str, object]:
-    eprint(f'demo: {args.scenario} in the offline simulator, {label} -> {bag} '
-           '(--graph-both: through the graph too)')
-    t0 = time.perf_counter()
-    res = simulate_discrete(loop_setup(rig))  # type: ignore[arg-type]
-    record_result(res, rig, bag, scenario=args.scenario, overwrite=True,  # type: ignore[arg-type]
-                  argv=sys.argv)
-    eprint(f'demo: {len(res.t) - 1} steps simulated and recorded in '
-           f'{time.perf_counter() - t0:.1f} s')
-    return dict(bag_metrics(bag))
+def _check(bag: Path) -> float:
+    """max |q_graph - q_offline| over both arms, rad (the offline arrays from the worker)."""
+    import numpy as np
+
+    from teleop_ndob_ros.bag.reader import read_joint_states
+
+    ref = np.load(f'{bag}.offline.npz')
+    try:
+        return max(float(np.max(np.abs(read_joint_states(bag, topic).position - ref[key])))
+                   for topic, key in (('slave/joint_states', 'q'),
+                                      ('master/joint_states', 'q_m')))
+    finally:
+        ref.close()
+        Path(f'{bag}.offline.npz').unlink(missing_ok=True)
 
 
 def main() -> int:
+    from teleop_ndob_ros.graph.layout import LAYOUTS
+
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--scenario', default='paper')
@@ -83,39 +145,95 @@ def main() -> int:
     ap.add_argument('--out', default=str(ROOT / 'runs'), help='where bags and figures go')
     args = ap.parse_args()
     t_start = time.perf_counter()
+    loop_before = loop_seconds()
+
+    from teleop_ndob_ros.cli import eprint, format_metrics_table
+    from teleop_ndob_ros.config import load_rig
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    common = {'duration_s': args.duration} if args.duration else {}
+    common: dict[str, Any] = {'duration_s': args.duration} if args.duration else {}
     if args.duration:
         base = load_rig(None, args.scenario)
         if base.common.t_from_s >= args.duration:
             common['t_from_s'] = args.duration / 2
-    rows, bags, did = [], [], []
-    for use in (True, False):
-        label = 'with NDOB' if use else 'without NDOB'
-        rig = load_rig(None, args.scenario, {'common': common, 'ttc': {'use_observer': use}})
-        bag = out / f'{args.scenario}_{"ndob" if use else "no_ndob"}'
-        t0 = time.perf_counter()
-        if use or args.graph_both:
-            m = _graph_case(rig, args, bag, label)
-            if m is None:
+    cases = [(use, 'graph' if use or args.graph_both else 'offline',
+              str(out / f'{args.scenario}_{"ndob" if use else "no_ndob"}'))
+             for use in (True, False)]
+    for use, how, bag in cases:
+        if how == 'offline':
+            eprint(f'demo: {args.scenario} {"with" if use else "without"} NDOB in the offline '
+                   f'simulator -> {bag}, beside the graph in a worker process '
+                   '(--graph-both: through the graph too)')
+    # spawn: the worker starts clean (no rclpy state copied from this process)
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'))
+    try:
+        offline: Future[dict[str, Any]] = pool.submit(_offline_work, args.scenario, common,
+                                                      cases, list(sys.argv))
+        rows: list[dict[str, Any]] = []
+        did: list[str] = []
+        graph_rates: list[float] = []
+        t_graph = 0.0
+        for use, how, bag in cases:
+            label = 'with NDOB' if use else 'without NDOB'
+            if how != 'graph':
+                rows.append({'label': label})
+                continue
+            t0 = time.perf_counter()
+            got = _graph_case(_case_rig(args.scenario, common, use), args, Path(bag), label)
+            if got is None:
                 return 1
-            did.append(f'{label}: the graph, lockstep, layout {args.layout}')
-        else:
-            m = _offline_case(rig, args, bag, label)
-            did.append(f'{label}: the offline simulator')
-        did[-1] += f' ({time.perf_counter() - t0:.0f} s)'
-        rows.append(dict(m, label=label))
-        bags.append(bag)
-    figures = plot_bags(bags, out / 'figures')
+            t_graph += time.perf_counter() - t0
+            m, rate = got
+            graph_rates.append(rate)
+            rows.append(dict(m, label=label))
+            did.append(f'{label}: the graph, lockstep, layout {args.layout} '
+                       f'({time.perf_counter() - t0:.0f} s)')
+        t0 = time.perf_counter()
+        off = offline.result()
+        wait_s = time.perf_counter() - t0
+        figures: Future[tuple[list[str], float]] = pool.submit(
+            _figures_work, [b for _u, _h, b in cases], str(out / 'figures'))
+        for (_use, how, bag), row in zip(cases, rows):
+            if how == 'graph':
+                dq = _check(Path(bag))
+                eprint(f'demo: graph vs offline simulator ({row["label"]}): max |dq| = '
+                       f'{dq:.1e} rad on both arms')
+            else:
+                row.update(off['metrics'][bag])
+                did.append(f'{row["label"]}: the offline simulator, {off["steps"]} steps '
+                           f'({off["seconds"][bag]:.0f} s in the worker)')
+        paths, fig_s = figures.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     print(format_metrics_table(rows))
     ratio = [b / a for a, b in zip(rows[0]['tracking_rms_rad'], rows[1]['tracking_rms_rad'])]
     print('the observer cuts RMS tracking error by ' + ', '.join(f'{r:.0f}x' for r in ratio)
           + ' (joint 1, joint 2)')
-    print(f'bags: {", ".join(str(b) for b in bags)}')
-    print(f'figures: {", ".join(str(f) for f in figures)}')
-    print(f'demo: {"; ".join(did)}; {time.perf_counter() - t_start:.0f} s in all')
+    print(f'bags: {", ".join(b for _u, _h, b in cases)}')
+    print(f'figures: {", ".join(paths)} ({fig_s:.1f} s in the worker)')
+    total = time.perf_counter() - t_start
+    print(f'demo: {"; ".join(did)}; the graph waited {wait_s:.1f} s for the worker; '
+          f'{total:.0f} s in all')
+    _print_projection(total, t_graph, graph_rates, loop_before, loop_seconds())
     return 0
+
+
+def _print_projection(total: float, t_graph: float, rates: list[float], loop_before: float,
+                      loop_after: float) -> None:
+    """This machine's loop speed and the demo's time scaled to the reference machine."""
+    loop = (loop_before + loop_after) / 2
+    scale = REFERENCE_LOOP_S / loop
+    print(f'demo: this machine runs a 10 M-iteration Python loop in {loop:.2f} s now '
+          f'({loop_before:.2f} s at the start, {loop_after:.2f} s at the end); the slow '
+          f'reference machine (issue 12) in {REFERENCE_LOOP_RANGE}: {scale:.1f}x slower '
+          f'(at {REFERENCE_LOOP_S} s)')
+    graph = ', '.join(f'{r:,.0f} steps/s here, about {r / scale:,.0f} there' for r in rates)
+    projected = total * scale
+    verdict = 'within' if projected < GOAL_S else 'over'
+    print(f'demo: graph {graph}; the whole demo {total:.0f} s here ({t_graph:.0f} s of it '
+          f'the graph) -> about {projected:.0f} s on the reference machine, {verdict} the '
+          f'{GOAL_S:.0f} s goal')
 
 
 if __name__ == '__main__':

@@ -23,6 +23,7 @@ from scipy.optimize import minimize_scalar
 from teleop_ndob_ros.core import (
     NotHurwitzError,
     PaperDisturbance,
+    Sinusoid,
     Step,
     error_metrics,
     error_system_matrix,
@@ -62,6 +63,19 @@ def test_sup_norm_of_the_paper_disturbance_derivative() -> None:
     assert sup_norm(PaperDisturbance(), 0.0, 60.0, derivative=False) <= math.hypot(30, 70)
     assert math.isinf(sup_norm(Step([0.0], [1.0], 1.0), 0.0, 2.0))
     assert sup_norm(Step([0.0], [1.0], 1.0, rise_time_s=0.5), 0.0, 2.0) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize('profile', [
+    PaperDisturbance(),
+    Sinusoid([1.0, 0.0, 2.0], [3.0, 0.0, 0.5], [0.7, 1.0, 9.0], [0.1, 0.0, -1.0]),
+    Sinusoid(np.zeros((2, 3)), np.ones((2, 3)), [[1.0, 2.0, 3.0], [0.5, 0.25, 4.0]],
+             np.zeros((2, 3))),
+], ids=['paper', 'sinusoid', 'sinusoid-batch'])
+def test_sup_norm_all_samples_at_once_equals_the_sample_loop(profile: object) -> None:
+    # derivative_many (every sample in one array) against derivative at each sample.
+    loop = max(float(np.linalg.norm(profile.derivative(float(t))))  # type: ignore[attr-defined]
+               for t in np.arange(0.0, 20.0 + 5e-4, 1e-3))
+    assert sup_norm(profile, 0.0, 20.0) == pytest.approx(loop, rel=1e-12)  # type: ignore[arg-type]
 
 
 # -- (19) -----------------------------------------------------------------------------------
@@ -190,3 +204,15 @@ def test_tracking_error_obeys_eq_21_along_a_continuous_run() -> None:
     # tolerance, while the printed form misses by O(10 %).
     assert np.abs(residual).max() <= 1e-4 * scale
     assert np.abs(printed).max() >= 1e-2 * scale
+
+
+def test_spectral_norms_of_2x2_in_closed_form_equal_the_svd() -> None:
+    from teleop_ndob_ros.core.bounds import spectral_norms
+
+    rng = np.random.default_rng(7)
+    M = rng.normal(size=(500, 2, 2)) * rng.uniform(1e-6, 1e3, size=(500, 1, 1))
+    M[0] = [[1.0, 2.0], [2.0, 4.0]]  # singular: det = 0
+    M[1] = np.eye(2) * 3.0  # two equal singular values: discriminant 0
+    assert_allclose(spectral_norms(M), np.linalg.svd(M, compute_uv=False)[:, 0], rtol=1e-12)
+    M3 = rng.normal(size=(20, 3, 3))  # n > 2: the batched SVD
+    assert_allclose(spectral_norms(M3), np.linalg.svd(M3, compute_uv=False)[:, 0])

@@ -55,6 +55,7 @@ from mcap.records import (
 from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
 
 from ..userfiles import open_regular
+from .codec import byte_rows
 from .errors import BagReadError
 
 MAGIC = b'\x89MCAP0\r\n'
@@ -373,23 +374,23 @@ def _decompress(path: Path, mm: Any, size: int, chunk: ChunkRef) -> bytes:
 
 
 def _index_matches(buf: Any, index: dict[int, I64Array]) -> bool:
-    """Every row points at a Message record of its channel with its log time."""
-    n = len(buf)
-    for cid, rows in index.items():
-        if len(rows) == 0:
-            continue
-        offs = rows[:, 1]
-        if int(offs.min()) < 0 or int(offs.max()) + 9 + _MSG_HDR.size > n:
-            return False
-        u8 = np.frombuffer(buf, dtype=np.uint8)
-        hdr = u8[offs[:, None] + np.arange(9 + 2 + 4 + 8, dtype=np.int64)]
-        if not (hdr[:, 0] == Opcode.MESSAGE).all():
-            return False
-        ch = np.ascontiguousarray(hdr[:, 9:11]).view('<u2').reshape(-1)
-        log = np.ascontiguousarray(hdr[:, 15:23]).view('<u8').reshape(-1).astype(np.int64)
-        if not ((ch == cid).all() and (log == rows[:, 0]).all()):
-            return False
-    return True
+    """Every row points at a Message record of its channel with its log time (all channels
+    of the chunk in one gather)."""
+    parts = [(cid, rows) for cid, rows in index.items() if len(rows)]
+    if not parts:
+        return True
+    rows = parts[0][1] if len(parts) == 1 else np.concatenate([r for _c, r in parts])
+    cids = np.repeat(np.array([c for c, _r in parts], dtype=np.int64),
+                     [len(r) for _c, r in parts])
+    offs = rows[:, 1]
+    if int(offs.min()) < 0 or int(offs.max()) + 9 + _MSG_HDR.size > len(buf):
+        return False
+    hdr = byte_rows(buf, offs, 9 + 2 + 4 + 8)
+    if not (hdr[:, 0] == Opcode.MESSAGE).all():
+        return False
+    ch = np.ascontiguousarray(hdr[:, 9:11]).view('<u2').reshape(-1)
+    log = np.ascontiguousarray(hdr[:, 15:23]).view('<u8').reshape(-1).astype(np.int64)
+    return bool((ch == cids).all() and (log == rows[:, 0]).all())
 
 
 def _scan_chunk(data: bytes, path: Path, chunk: ChunkRef,

@@ -313,6 +313,21 @@ class Columns:
     stamp_ns: I64Array
 
 
+def byte_rows(buf: Any, starts: I64Array, width: int, first: int = 0) -> U8Array:
+    """``(N, width)`` copy of the bytes ``buf[s + first : s + first + width]`` for each
+    ``s`` of ``starts``: one row copy each through a strided view (no ``N x width`` index
+    matrix; a start past the end raises IndexError as a plain index would)."""
+    size = len(buf)  # bytes, mmap or a 1-D uint8 array
+    if len(starts) == 0:
+        return np.zeros((0, width), dtype=np.uint8)
+    if width <= 0 or size < first + width:
+        raise IndexError(f'rows of {width} bytes at offset {first} past a buffer of '
+                         f'{size} bytes')
+    windows = np.ndarray((size - first - width + 1, width), dtype=np.uint8, buffer=buf,
+                         offset=first, strides=(1, 1))
+    return np.asarray(windows[starts])
+
+
 def _stamps(mat: U8Array) -> I64Array:
     st = np.ascontiguousarray(mat[:, 4:12])
     sec = st[:, 0:4].copy().view('<i4').reshape(-1).astype(np.int64)
@@ -360,7 +375,7 @@ def decode_columns(
         good = np.zeros(len(starts), dtype=bool)
         sel = np.nonzero(lens == ref.length)[0]
         if len(sel):
-            mat = buf[starts[sel, None] + np.arange(ref.length, dtype=np.int64)[None, :]]
+            mat = byte_rows(buf, starts[sel], ref.length)
             ok = (mat[:, structural] == ref_struct[None, :]).all(axis=1)
             good[sel[ok]] = True
             rows_ok, mat_ok = row + sel[ok], mat[ok]

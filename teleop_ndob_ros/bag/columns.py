@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ._mcap import ChannelRecord, McapFile
-from .codec import U8Array, decode_columns
+from .codec import U8Array, byte_rows, decode_columns
 
 F64Array = npt.NDArray[np.float64]
 I64Array = npt.NDArray[np.int64]
@@ -88,7 +88,7 @@ def gather(channels: list[tuple[McapFile, ChannelRecord]]) -> Gathered:
                 continue
             buf = np.frombuffer(raw, dtype=np.uint8)
             offs = rows[:, 1]
-            hdr = buf[offs[:, None] + np.arange(1, _MSG_HDR_LEN, dtype=np.int64)]
+            hdr = byte_rows(buf, offs, _MSG_HDR_LEN - 1, first=1)
             length = np.ascontiguousarray(hdr[:, 0:8]).view('<u8').reshape(-1)
             log = np.ascontiguousarray(hdr[:, 14:22]).view('<u8').reshape(-1)
             pub = np.ascontiguousarray(hdr[:, 22:30]).view('<u8').reshape(-1)

@@ -188,6 +188,9 @@ def _int(d: Mapping[str, Any], key: str, where: str) -> int:
     return value
 
 
+_FAST_LOADER: Any = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+
+
 def parse_metadata(text: str, *, source: str) -> BagMetadata:
     """Parse ``metadata.yaml`` text (versions 1..9; v9 QoS lists, older QoS strings).
 
@@ -195,7 +198,10 @@ def parse_metadata(text: str, *, source: str) -> BagMetadata:
     :raises BagReadError: if it is not rosbag2 metadata.
     """
     try:
-        doc = yaml.safe_load(text)
+        try:  # libyaml's parser when installed; the pure one again for its messages
+            doc = yaml.load(text, Loader=_FAST_LOADER)
+        except yaml.YAMLError:
+            doc = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         msg = f'{source}: not valid YAML ({str(exc).splitlines()[0]})'
         raise BagReadError(msg) from None
@@ -214,7 +220,7 @@ def parse_metadata(text: str, *, source: str) -> BagMetadata:
         qos_data = tm.get('offered_qos_profiles')
         if isinstance(qos_data, str):
             try:
-                qos_data = yaml.safe_load(qos_data) if qos_data else []
+                qos_data = yaml.load(qos_data, Loader=_FAST_LOADER) if qos_data else []
             except yaml.YAMLError:
                 qos_data = []
         topics.append(TopicMetadata(

@@ -38,7 +38,7 @@ def _expm_neg_grid(L: FloatArray, t: FloatArray) -> FloatArray:
     if np.linalg.cond(V) < 1e8:
         Vinv = np.linalg.inv(V)
         E = np.exp(-lam[None, :] * t[:, None])  # (T, n)
-        return np.einsum('ij,tj,jk->tik', V, E, Vinv).real
+        return np.asarray(((V[None, :, :] * E[:, None, :]) @ Vinv).real)  # V diag(E) V⁻¹
     return np.stack([expm(-L * ti) for ti in t])
 
 
@@ -53,8 +53,21 @@ def observer_c(L: object, *, points: int = 100001) -> float:
     Lm = validate_observer_gain(Lm, math.isqrt(Lm.size))
     sigma = float(np.min(np.linalg.eigvals(Lm).real))
     t = np.linspace(0.0, 40.0 / sigma, points)
-    norms = np.linalg.svd(_expm_neg_grid(Lm, t), compute_uv=False)[:, 0]
+    norms = spectral_norms(_expm_neg_grid(Lm, t))
     return float(simpson(norms, x=t))
+
+
+def spectral_norms(M: FloatArray) -> FloatArray:
+    """``‖M_t‖₂`` (the largest singular value) of each matrix of ``M`` ``(T, n, n)``: ``(T,)``.
+
+    For n = 2 in closed form (several times faster than the batched SVD, which stays for
+    n > 2), a sum of two non-negative terms, so without cancellation:
+    ``σ₁ = hypot(a + d, c - b) / 2 + hypot(a - d, c + b) / 2`` for ``M = [[a, b], [c, d]]``.
+    """
+    if M.shape[1:] != (2, 2):
+        return np.asarray(np.linalg.svd(M, compute_uv=False)[:, 0])
+    a, b, c, d = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
+    return np.asarray(0.5 * (np.hypot(a + d, c - b) + np.hypot(a - d, c + b)))
 
 
 def lyapunov_p(A: FloatArray, eps: float) -> FloatArray:

@@ -77,6 +77,10 @@ class PaperDisturbance:
     def derivative(self, t: float) -> FloatArray:
         return np.array([2.0 * math.cos(0.1 * t), 40.0 * math.cos(2.0 * t)])
 
+    def derivative_many(self, ts: FloatArray) -> FloatArray:
+        """:meth:`derivative` at each of the times ``ts`` (N,), as rows (N, 2)."""
+        return np.column_stack([2.0 * np.cos(0.1 * ts), 40.0 * np.cos(2.0 * ts)])
+
 
 class Constant:
     """``value(t) = offset``."""
@@ -177,6 +181,11 @@ class Sinusoid:
     def derivative(self, t: float) -> FloatArray:
         return self.amplitude * self.omega * np.cos(self.omega * t + self.phase)
 
+    def derivative_many(self, ts: FloatArray) -> FloatArray:
+        """:meth:`derivative` at each of the times ``ts`` (N,), as rows (N, *shape)."""
+        t = np.asarray(ts, dtype=float).reshape((-1,) + (1,) * self.omega.ndim)
+        return self.amplitude * self.omega * np.cos(self.omega * t + self.phase)
+
 
 class Chirp:
     """``offset + amplitude sin(φ(t))``: frequency sweeps linearly from ``f0_hz`` to ``f1_hz``
@@ -254,8 +263,12 @@ def sup_norm(profile: Profile, t0_s: float, t1_s: float, *, dt_s: float = 1e-3,
     if derivative and isinstance(profile, Step) and profile.impulsive:
         return math.inf
     ts = np.arange(t0_s, t1_s + dt_s / 2, dt_s)
+    many = getattr(profile, 'derivative_many', None) if derivative else None
+    if many is not None:  # every sample at once (a 60 s run: 60,001 calls saved)
+        rows = np.asarray(many(ts)).reshape(len(ts), -1)
+        return float(np.sqrt(np.max(np.einsum('ij,ij->i', rows, rows))))
     f = profile.derivative if derivative else profile.value
-    return float(max(np.linalg.norm(f(float(t))) for t in ts))
+    return float(max(math.sqrt(float(np.vdot(v, v))) for v in map(f, ts.tolist())))
 
 
 class WrenchDisturbance:

@@ -91,12 +91,14 @@ def run_rate(rate: float, seconds: float) -> dict[str, float]:
                                 str(rate), str(seconds)], stdin=subprocess.PIPE,
                                stdout=subprocess.PIPE, text=True, env=env)
         assert pub.stdout is not None and pub.stdin is not None
+        cpu0 = time.process_time()  # the recorder's two threads and this spin loop
         line = pub.stdout.readline().split()
         published, pub_s = int(line[0]), float(line[1])
         deadline = time.monotonic() + 10 + seconds
         while sum(c.recorded for c in rec.counters().values()) < published and \
                 time.monotonic() < deadline:
             ex.spin_once(timeout_sec=0.05)
+        cpu_s = time.process_time() - cpu0
         counts = rec.counters()
         ex.remove_node(rec)
         rec.destroy_node()
@@ -116,6 +118,95 @@ def run_rate(rate: float, seconds: float) -> dict[str, float]:
         'in_bag': in_bag,
         'lost': sum(c.lost for c in counts.values()),
         'recorded_rate': in_bag / max(1e-9, (last - first) * 1e-9),
+        'cpu_us_per_msg': cpu_s / max(1, received) * 1e6,
+    }
+
+
+def run_bare(rate: float, seconds: float) -> dict[str, float]:
+    """The same publisher, received by a bare subscriber in this process: the recorder's
+    own take path (rcl subscriptions with the recorder's QoS, KEEP_LAST 10000 reliable, one
+    wait set, ``take_message`` raw with its MessageInfo) that only counts, no queue and no
+    bag. The middleware's ceiling for any rclpy recorder (``recorder_vs_bare_subscriber``)."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from teleop_ndob_ros.domains import leased_domain
+
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE).get_c_qos_profile()
+    with leased_domain() as domain:
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        node = rclpy.create_node('bare_subscriber', context=ctx)
+        handles = []
+        for name in TOPICS:
+            cls = JointState if '/js' in name else Float64MultiArray
+            cls.__class__.__import_type_support__()  # type: ignore[attr-defined]
+            with node.handle:
+                handles.append((_rclpy.Subscription(node.handle, cls, node.resolve_topic_name(
+                    name), qos), cls))
+        wait_set = _rclpy.WaitSet(len(handles), 0, 0, 0, 0, 0, ctx.handle)
+        pub = subprocess.Popen([sys.executable, __file__, '--publisher', str(domain),
+                                str(rate), str(seconds)], stdin=subprocess.PIPE,
+                               stdout=subprocess.PIPE, text=True)
+        assert pub.stdout is not None and pub.stdin is not None
+        received = 0
+        first_ns = last_ns = 0
+        seqs = [[0, 0, 0] for _ in handles]  # min, max, count per topic
+        published = -1
+        pub_s = 0.0
+        deadline = time.monotonic() + 40 + seconds
+        cpu0 = time.process_time()
+        import selectors
+
+        sel = selectors.DefaultSelector()
+        sel.register(pub.stdout, selectors.EVENT_READ)
+        while (published < 0 or received < published) and time.monotonic() < deadline:
+            if published < 0 and sel.select(timeout=0):
+                line = pub.stdout.readline().split()
+                published, pub_s = int(line[0]), float(line[1])
+            wait_set.clear_entities()
+            for h, _cls in handles:
+                wait_set.add_subscription(h)
+            wait_set.wait(50_000_000)
+            for i, (h, cls) in enumerate(handles):
+                take = h.take_message
+                s = seqs[i]
+                while True:
+                    got = take(cls, True)
+                    if got is None:
+                        break
+                    info = got[1]
+                    recv, seq = info['received_timestamp'], info['publication_sequence_number']
+                    if not first_ns:
+                        first_ns = recv
+                    last_ns = recv
+                    received += 1
+                    s[2] += 1
+                    if s[0] == 0 or seq < s[0]:
+                        s[0] = seq
+                    s[1] = max(s[1], seq)
+        cpu_s = time.process_time() - cpu0
+        sel.close()
+        for h, _cls in handles:
+            h.destroy_when_not_in_use()
+        node.destroy_node()
+        pub.stdin.close()
+        pub.wait(timeout=30)
+        rclpy.try_shutdown(context=ctx)
+    lost = sum(max(0, mx - mn + 1 - n) for mn, mx, n in seqs if mx)
+    return {
+        'published': published,
+        'publish_rate': published / pub_s if pub_s else 0.0,
+        'received': received,
+        'lost': lost,
+        'received_rate': received / max(1e-9, (last_ns - first_ns) * 1e-9),
+        'cpu_us_per_msg': cpu_s / max(1, received) * 1e6,
     }
 
 

@@ -142,4 +142,5 @@ def test_metrics_and_anyreader_read_the_same_bag() -> None:
 
     out = metrics_vs_anyreader(*paper_loop_setup(1.0))
     assert out['messages'] and out['messages'] > 1000  # every topic of 1,001 samples
-    assert out['ratio'] == pytest.approx(out['metrics_s'] / out['anyreader_s'])
+    assert out['ratio'] == pytest.approx(out['metrics_cpu_s'] / out['anyreader_cpu_s'])
+    assert out['wall_ratio'] == pytest.approx(out['metrics_s'] / out['anyreader_s'])

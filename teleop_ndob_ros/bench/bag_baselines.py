@@ -28,15 +28,16 @@ def recorder_messages(n: int) -> list[tuple[str, str, bytes]]:
     return [kinds[k % len(kinds)] for k in range(n)]
 
 
-def measure_raw_mcap(n: int, directory: Path) -> float:
-    """msg/s of the bare ``mcap`` writer (ros2 profile, the bag writer's default chunk size
-    and compression, zstd) writing ``n`` messages of :func:`recorder_messages`."""
+def measure_raw_mcap(n: int, directory: Path) -> tuple[float, float]:
+    """``(msg/s, CPU us per message)`` of the bare ``mcap`` writer (ros2 profile, the bag
+    writer's default chunk size and compression, zstd) writing ``n`` messages of
+    :func:`recorder_messages`."""
     from mcap.writer import CompressionType, Writer
 
     msgs = recorder_messages(n)
     path = directory / 'raw.mcap'
     with path.open('wb') as f:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         w = Writer(f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         w.start(profile='ros2', library='bench')
         schema = {ty: w.register_schema(ty, 'ros2msg', b'') for ty in
@@ -48,18 +49,19 @@ def measure_raw_mcap(n: int, directory: Path) -> float:
                 ch = chans[topic] = w.register_channel(topic, 'cdr', schema[ty])
             w.add_message(ch, log_time=i, data=data, publish_time=i, sequence=i)
         w.finish()  # type: ignore[no-untyped-call]
-        elapsed = time.perf_counter() - t0
-    return n / elapsed
+        elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return n / elapsed, cpu / n * 1e6
 
 
-def measure_anyreader(bag: Path) -> tuple[float, int]:
-    """``(seconds, messages)`` rosbags' ``AnyReader`` takes to deserialise every message."""
+def measure_anyreader(bag: Path) -> tuple[float, int, float]:
+    """``(seconds, messages, CPU seconds)`` rosbags' ``AnyReader`` takes to deserialise every
+    message."""
     from rosbags.highlevel import AnyReader
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     n = 0
     with AnyReader([bag]) as reader:
         for conn, _t, raw in reader.messages(connections=reader.connections):
             reader.deserialize(raw, conn.msgtype)
             n += 1
-    return time.perf_counter() - t0, n
+    return time.perf_counter() - t0, n, time.process_time() - c0

@@ -17,7 +17,11 @@ the same run and the ratio (:mod:`.baselines`):
 * ``max_rate_hz``: per layout, the highest realtime rate with at most 0.1 % of periods
   missed (a short search) and its ratio to the round-trip rate;
 * ``recorder_vs_raw_mcap``: the recorder's loss-free msg/s / the bare mcap writer's;
-* ``metrics_vs_anyreader``: ``metrics`` on a 60 s bag / rosbags' AnyReader deserialising it.
+* ``recorder_vs_bare_subscriber``: the recorder's loss-free msg/s / a bare rclpy subscriber's
+  (its take path, no writing) on the same publisher, and their CPU per message: the
+  middleware's ceiling for any rclpy recorder;
+* ``metrics_vs_anyreader``: ``metrics`` on a 60 s bag / rosbags' AnyReader deserialising it
+  (CPU seconds; the wall times beside).
 
 ``machine.load_avg`` says how busy the machine was. CPU-time rates (``*_cpu``) are less
 sensitive to other processes.
@@ -52,7 +56,7 @@ BENCH_KEYS = ('offline_steps_per_s', 'offline_steps_per_s_cpu', 'offline_naive_s
               'lockstep_steps_per_s', 'realtime', 'recorder_msgs_per_s', 'metrics_60s_bag_s',
               'offline_urdf_steps_per_s', 'urdf_kernel_us_per_step', 'urdf_overhead_ratio',
               'urdf', 'rclpy_roundtrip_us', 'lockstep_efficiency', 'max_rate_hz',
-              'recorder_vs_raw_mcap', 'metrics_vs_anyreader',
+              'recorder_vs_raw_mcap', 'recorder_vs_bare_subscriber', 'metrics_vs_anyreader',
               'machine', 'settings', 'errors')
 SWEEP_SIZES = (1, 100, 1000)
 REALTIME_RATES_HZ = (500, 1000, 2000)
@@ -472,14 +476,16 @@ def _source_root() -> Path:
 
 
 def measure_recorder(rates: Sequence[float], seconds: float, timeout_s: float
-                     ) -> float:
-    """Highest total msg/s the RecorderNode recorded with no loss (scripts/bench_recorder.py,
-    run in a subprocess)."""
+                     ) -> dict[str, Any]:
+    """The RecorderNode and a bare subscriber (its take path, no writing) on the same
+    publisher, at each rate in turn (scripts/bench_recorder.py, in a subprocess): the
+    highest total msg/s each received with no loss, and the median CPU per message of each
+    (us, the whole process: load-independent where msg/s is not)."""
     script = _source_root() / 'scripts' / 'bench_recorder.py'
     if not script.is_file():
         raise FileNotFoundError(f'{script}: recorder benchmark not found')
-    code = ('import json, runpy, sys; m = runpy.run_path(sys.argv[1]); '
-            'print(json.dumps([m["run_rate"](float(r), float(sys.argv[2])) '
+    code = ('import json, runpy, sys; m = runpy.run_path(sys.argv[1]); s = float(sys.argv[2]); '
+            'print(json.dumps([[m["run_rate"](float(r), s), m["run_bare"](float(r), s)] '
             'for r in sys.argv[3:]]))')
     proc = subprocess.run([sys.executable, '-c', code, str(script), str(seconds),
                            *(str(r) for r in rates)], capture_output=True, text=True,
@@ -488,10 +494,20 @@ def measure_recorder(rates: Sequence[float], seconds: float, timeout_s: float
         tail = (proc.stderr.strip().splitlines() or ['no output'])[-1]
         raise RuntimeError(f'bench_recorder exited {proc.returncode}: {tail}')
     runs = json.loads(proc.stdout.strip().splitlines()[-1])
-    ok = [r['recorded_rate'] for r in runs if r['lost'] == 0 and r['in_bag'] == r['published']]
+    rec = [r for r, _b in runs]
+    bare = [b for _r, b in runs]
+    ok = [r['recorded_rate'] for r in rec if r['lost'] == 0 and r['in_bag'] == r['published']]
+    bare_ok = [b['received_rate'] for b in bare
+               if b['lost'] == 0 and b['received'] == b['published']]
     if not ok:
         raise RuntimeError(f'the recorder dropped messages at every rate tried {list(rates)}')
-    return float(max(ok))
+    return {'recorder_msgs_per_s': float(max(ok)),
+            'bare_subscriber_msgs_per_s': float(max(bare_ok)) if bare_ok else None,
+            'recorder_cpu_us_per_msg': float(np.median([r['cpu_us_per_msg'] for r in rec])),
+            'bare_subscriber_cpu_us_per_msg': float(np.median([b['cpu_us_per_msg']
+                                                              for b in bare])),
+            'publisher_msgs_per_s': float(max(x['publish_rate'] for x in rec + bare)),
+            'rates': [float(r) for r in rates]}
 
 
 # -- the whole bench --------------------------------------------------------------------------
@@ -614,13 +630,14 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
         left = deadline - time.monotonic()
         if left < 4.0:
             raise TimeoutError('skipped, out of time budget')
-        result['recorder_msgs_per_s'] = measure_recorder(
-            st.recorder_rates, st.recorder_s, timeout_s=min(left + 6.0, 600.0))
+        rec = measure_recorder(st.recorder_rates, st.recorder_s,
+                               timeout_s=min(left + 6.0, 600.0))
+        result['recorder_msgs_per_s'] = rec['recorder_msgs_per_s']
     with _part('recorder_vs_raw_mcap', errors):
-        from .ratios import recorder_vs_raw_mcap
+        from .ratios import recorder_vs_bare_subscriber, recorder_vs_raw_mcap
 
-        result['recorder_vs_raw_mcap'] = recorder_vs_raw_mcap(result['recorder_msgs_per_s'],
-                                                              st.raw_mcap_messages)
+        result['recorder_vs_raw_mcap'] = raw = recorder_vs_raw_mcap(rec, st.raw_mcap_messages)
+        result['recorder_vs_bare_subscriber'] = recorder_vs_bare_subscriber(rec, raw)
     result['bench_elapsed_s'] = time.monotonic() - t_start
     return result
 
@@ -677,10 +694,24 @@ def markdown(result: dict[str, Any]) -> str:
     rows.append(('recorder, msg/s without loss (bare mcap writer; ratio)',
                  f"{_fmt(r['recorder_msgs_per_s'])} ({_fmt(rv.get('raw_mcap_msgs_per_s'))}; "
                  f"{_fmt(rv.get('ratio'), '.2f')})"))
+    rb = r.get('recorder_vs_bare_subscriber') or {}
+    rows.append(('recorder, msg/s without loss (bare rclpy subscriber, same publisher; ratio)',
+                 f"{_fmt(r['recorder_msgs_per_s'])} "
+                 f"({_fmt(rb.get('bare_subscriber_msgs_per_s'))}; "
+                 f"{_fmt(rb.get('ratio'), '.2f')})"))
+    rows.append(('recorder CPU us/msg (bare subscriber; bare mcap writer; bare/recorder; '
+                 'writer/bare: the ceiling of recorder_vs_raw_mcap)',
+                 f"{_fmt(rb.get('recorder_cpu_us_per_msg'), '.1f')} "
+                 f"({_fmt(rb.get('bare_subscriber_cpu_us_per_msg'), '.1f')}; "
+                 f"{_fmt(rv.get('raw_mcap_cpu_us_per_msg'), '.1f')}; "
+                 f"{_fmt(rb.get('cpu_ratio'), '.2f')}; "
+                 f"{_fmt(rb.get('raw_mcap_vs_bare_subscriber_cpu'), '.2f')})"))
     mv = r.get('metrics_vs_anyreader') or {}
-    rows.append(('metrics of a 60 s bag, s (AnyReader deserialising it; ratio)',
-                 f"{_fmt(r['metrics_60s_bag_s'], '.2f')} ({_fmt(mv.get('anyreader_s'), '.2f')}; "
-                 f"{_fmt(mv.get('ratio'), '.2f')})"))
+    rows.append(('metrics of a 60 s bag, s wall / CPU (AnyReader deserialising it, wall / '
+                 'CPU; CPU ratio)',
+                 f"{_fmt(r['metrics_60s_bag_s'], '.2f')} / {_fmt(mv.get('metrics_cpu_s'), '.2f')}"
+                 f" ({_fmt(mv.get('anyreader_s'), '.2f')} / "
+                 f"{_fmt(mv.get('anyreader_cpu_s'), '.2f')}; {_fmt(mv.get('ratio'), '.3f')})"))
     m = r['machine'] or {}
     lines = ['| figure | value |', '|---|---|']
     lines += [f'| {a} | {b} |' for a, b in rows]

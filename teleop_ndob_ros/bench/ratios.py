@@ -70,17 +70,45 @@ def max_rate(layout: str, run: Callable[[str, float], dict[str, Any]],
             'complete': lo + 1 >= hi}
 
 
-def recorder_vs_raw_mcap(recorder_msgs_per_s: float | None, n: int) -> dict[str, float | None]:
-    """The recorder's loss-free msg/s beside the bare mcap writer's on the same messages."""
+def recorder_vs_raw_mcap(rec: dict[str, Any] | None, n: int) -> dict[str, float | None]:
+    """The recorder's loss-free msg/s beside the bare mcap writer's on the same messages
+    (and the writer's CPU per message)."""
     with tempfile.TemporaryDirectory() as tmp:
-        raw = bag_baselines.measure_raw_mcap(n, Path(tmp))
-    return {'recorder_msgs_per_s': recorder_msgs_per_s, 'raw_mcap_msgs_per_s': raw,
-            'ratio': ratio(recorder_msgs_per_s, raw)}
+        raw, raw_cpu_us = bag_baselines.measure_raw_mcap(n, Path(tmp))
+    fig = (rec or {}).get('recorder_msgs_per_s')
+    return {'recorder_msgs_per_s': fig, 'raw_mcap_msgs_per_s': raw,
+            'raw_mcap_cpu_us_per_msg': raw_cpu_us, 'ratio': ratio(fig, raw)}
+
+
+def recorder_vs_bare_subscriber(rec: dict[str, Any], raw: dict[str, float | None]
+                                ) -> dict[str, float | None]:
+    """The recorder beside a bare rclpy subscriber on the same publisher: loss-free msg/s
+    and their ratio; CPU us per message, ``cpu_ratio`` = bare / recorder (1: the recorder
+    costs no more than taking the messages); ``raw_mcap_vs_bare_subscriber_cpu`` = the mcap
+    writer's CPU per message / the bare subscriber's: the highest ``recorder_vs_raw_mcap``
+    any rclpy recorder could reach, were its writing free."""
+    bare_us = rec.get('bare_subscriber_cpu_us_per_msg')
+    return {'recorder_msgs_per_s': rec.get('recorder_msgs_per_s'),
+            'bare_subscriber_msgs_per_s': rec.get('bare_subscriber_msgs_per_s'),
+            'ratio': ratio(rec.get('recorder_msgs_per_s'),
+                           rec.get('bare_subscriber_msgs_per_s')),
+            'recorder_cpu_us_per_msg': rec.get('recorder_cpu_us_per_msg'),
+            'bare_subscriber_cpu_us_per_msg': bare_us,
+            'cpu_ratio': ratio(bare_us, rec.get('recorder_cpu_us_per_msg')),
+            'raw_mcap_vs_bare_subscriber_cpu': ratio(raw.get('raw_mcap_cpu_us_per_msg'),
+                                                     bare_us),
+            'publisher_msgs_per_s': rec.get('publisher_msgs_per_s')}
 
 
 def metrics_vs_anyreader(rig: Any, setup: Any) -> dict[str, float | None]:
     """``bag_metrics`` on a recorded offline run of ``setup`` (the resolved ``rig``) beside
-    rosbags' AnyReader deserialising the same bag (both in seconds, scaled to a 60 s bag)."""
+    rosbags' AnyReader deserialising the same bag (both in seconds, scaled to a 60 s bag).
+
+    The ratio is of CPU seconds: both are one thread on a file in the page cache, and on a
+    shared machine the wall times of two measurements a few seconds apart can differ 3x
+    with the load (measured: wall ratios 0.05-0.11 in one minute, CPU ratios steady); the
+    wall times are kept beside it.
+    """
     from ..analysis.metrics import bag_metrics
     from ..analysis.record import record_result
     from ..core.simulation import simulate_discrete
@@ -89,10 +117,12 @@ def metrics_vs_anyreader(rig: Any, setup: Any) -> dict[str, float | None]:
     res = simulate_discrete(setup)
     with tempfile.TemporaryDirectory() as tmp:
         path = record_result(res, rig, Path(tmp) / 'bag', scenario='paper')
-        w0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         bag_metrics(path)
-        metrics_s = time.perf_counter() - w0
-        reader_s, n = bag_baselines.measure_anyreader(Path(path))
+        metrics_s, metrics_cpu = time.perf_counter() - w0, time.process_time() - c0
+        reader_s, n, reader_cpu = bag_baselines.measure_anyreader(Path(path))
     scale = 60.0 / duration_s
     return {'metrics_s': metrics_s * scale, 'anyreader_s': reader_s * scale,
-            'messages': float(n), 'ratio': ratio(metrics_s, reader_s)}
+            'metrics_cpu_s': metrics_cpu * scale, 'anyreader_cpu_s': reader_cpu * scale,
+            'messages': float(n), 'ratio': ratio(metrics_cpu, reader_cpu),
+            'wall_ratio': ratio(metrics_s, reader_s)}

@@ -39,13 +39,15 @@ GOAL_S = 120.0
 _LOOP_N = 2_000_000  # timed, then scaled to 10 M (0.1-0.4 s here)
 
 
-def loop_seconds(n: int = _LOOP_N) -> float:
-    """Wall time of a bare ``for`` loop of ``n`` iterations, scaled to 10 M iterations, s:
-    this machine's Python speed now (its CPU and the share of it a process gets)."""
-    t0 = time.perf_counter()
+def loop_seconds(n: int = _LOOP_N) -> tuple[float, float]:
+    """Wall and CPU time of a bare ``for`` loop of ``n`` iterations, scaled to 10 M
+    iterations, s: the wall time is this machine's Python speed now (its CPU and the share
+    of it a process gets), the CPU time its CPU's alone."""
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(n):
         pass
-    return (time.perf_counter() - t0) * 10_000_000 / n
+    scale = 10_000_000 / n
+    return (time.perf_counter() - t0) * scale, (time.process_time() - c0) * scale
 
 
 def _case_rig(scenario: str, common: dict[str, Any], use: bool) -> Any:
@@ -85,13 +87,13 @@ def _offline_work(scenario: str, common: dict[str, Any], cases: list[tuple[bool,
     return out
 
 
-def _figures_work(bags: list[str], out_dir: str) -> tuple[list[str], float]:
-    """The worker's second job: Figures 4-7 of both bags; (paths, seconds)."""
+def _figures_work(bags: list[str], out_dir: str) -> tuple[list[str], float, float]:
+    """The worker's second job: Figures 4-7 of both bags; (paths, seconds, CPU seconds)."""
     from teleop_ndob_ros.analysis.plots import plot_bags
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     paths = plot_bags(bags, out_dir)
-    return [str(p) for p in paths], time.perf_counter() - t0
+    return [str(p) for p in paths], time.perf_counter() - t0, time.process_time() - c0
 
 
 def _graph_case(rig: Any, args: argparse.Namespace, bag: Path, label: str
@@ -144,7 +146,7 @@ def main() -> int:
                     help='run the case without the NDOB through the graph too')
     ap.add_argument('--out', default=str(ROOT / 'runs'), help='where bags and figures go')
     args = ap.parse_args()
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     loop_before = loop_seconds()
 
     from teleop_ndob_ros.cli import eprint, format_metrics_table
@@ -192,7 +194,7 @@ def main() -> int:
         t0 = time.perf_counter()
         off = offline.result()
         wait_s = time.perf_counter() - t0
-        figures: Future[tuple[list[str], float]] = pool.submit(
+        figures: Future[tuple[list[str], float, float]] = pool.submit(
             _figures_work, [b for _u, _h, b in cases], str(out / 'figures'))
         for (_use, how, bag), row in zip(cases, rows):
             if how == 'graph':
@@ -203,7 +205,7 @@ def main() -> int:
                 row.update(off['metrics'][bag])
                 did.append(f'{row["label"]}: the offline simulator, {off["steps"]} steps '
                            f'({off["seconds"][bag]:.0f} s in the worker)')
-        paths, fig_s = figures.result()
+        paths, fig_s, fig_cpu = figures.result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     print(format_metrics_table(rows))
@@ -215,25 +217,35 @@ def main() -> int:
     total = time.perf_counter() - t_start
     print(f'demo: {"; ".join(did)}; the graph waited {wait_s:.1f} s for the worker; '
           f'{total:.0f} s in all')
-    _print_projection(total, t_graph, graph_rates, loop_before, loop_seconds())
+    # The critical path in CPU seconds: this process (the graph, its DDS threads, the
+    # check) and the figures after it; the worker's offline runs overlap the graph.
+    critical_cpu = time.process_time() - cpu_start + fig_cpu
+    _print_projection(total, critical_cpu, t_graph, graph_rates, loop_before, loop_seconds())
     return 0
 
 
-def _print_projection(total: float, t_graph: float, rates: list[float], loop_before: float,
-                      loop_after: float) -> None:
-    """This machine's loop speed and the demo's time scaled to the reference machine."""
-    loop = (loop_before + loop_after) / 2
-    scale = REFERENCE_LOOP_S / loop
-    print(f'demo: this machine runs a 10 M-iteration Python loop in {loop:.2f} s now '
-          f'({loop_before:.2f} s at the start, {loop_after:.2f} s at the end); the slow '
-          f'reference machine (issue 12) in {REFERENCE_LOOP_RANGE}: {scale:.1f}x slower '
-          f'(at {REFERENCE_LOOP_S} s)')
+def _verdict(projected: float) -> str:
+    return f'{"within" if projected < GOAL_S else "over"} the {GOAL_S:.0f} s goal'
+
+
+def _print_projection(total: float, critical_cpu: float, t_graph: float, rates: list[float],
+                      loop_before: tuple[float, float], loop_after: tuple[float, float]
+                      ) -> None:
+    """This machine's loop speed and the demo's time scaled to the reference machine: by
+    wall time (this machine as busy as it is now) and by CPU time (this machine quiet)."""
+    wall = (loop_before[0] + loop_after[0]) / 2
+    cpu = (loop_before[1] + loop_after[1]) / 2
+    scale, scale_cpu = REFERENCE_LOOP_S / wall, REFERENCE_LOOP_S / cpu
+    print(f'demo: a 10 M-iteration Python loop takes {wall:.2f} s here now ({loop_before[0]:.2f}'
+          f' s at the start, {loop_after[0]:.2f} s at the end; CPU time {cpu:.2f} s, so this '
+          f'process got {cpu / wall:.0%} of a core); the slow reference machine (issue 12): '
+          f'{REFERENCE_LOOP_RANGE}, {REFERENCE_LOOP_S} s taken')
     graph = ', '.join(f'{r:,.0f} steps/s here, about {r / scale:,.0f} there' for r in rates)
-    projected = total * scale
-    verdict = 'within' if projected < GOAL_S else 'over'
-    print(f'demo: graph {graph}; the whole demo {total:.0f} s here ({t_graph:.0f} s of it '
-          f'the graph) -> about {projected:.0f} s on the reference machine, {verdict} the '
-          f'{GOAL_S:.0f} s goal')
+    print(f'demo: graph {graph}; the demo {total:.0f} s here ({t_graph:.0f} s of it the '
+          f'graph) -> about {total * scale:.0f} s on the reference machine as loaded as '
+          f'this one now, {_verdict(total * scale)}; from CPU time ({critical_cpu:.0f} s '
+          f'on the critical path) about {critical_cpu * scale_cpu:.0f} s on it with nothing '
+          f'else running, {_verdict(critical_cpu * scale_cpu)}')
 
 
 if __name__ == '__main__':

@@ -13,7 +13,8 @@ it, on the other core, in one worker process: the offline runs (the check's refe
 the case without the NDOB, its bag and metrics), then, once the graph's bag is closed, the
 figures (matplotlib already imported there), while this process computes the graph run's
 metrics and the check. At the end the demo times a Python loop and projects its own time
-onto the issue's slow reference machine (a 10 M-iteration loop in 1.7-1.9 s).
+onto the issue's slow reference machine (a 10 M-iteration loop in 1.7-1.9 s) by the loop's
+wall time, and says when the machine is too busy for that to be more than rough.
 
 Run it through ``./scripts/demo`` (which bootstraps .venv). Options pass through, e.g.
 ``./scripts/demo --duration 20 --layout per-node --graph-both``.
@@ -36,6 +37,8 @@ REFERENCE_LOOP_S = 1.9
 REFERENCE_LOOP_RANGE = '1.7-1.9 s'
 #: the demo's goal on that machine, s
 GOAL_S = 120.0
+#: below this share of a core for the timed loop, the projection is called rough
+BUSY_SHARE = 0.8
 _LOOP_N = 2_000_000  # timed, then scaled to 10 M (0.1-0.4 s here)
 
 
@@ -146,7 +149,7 @@ def main() -> int:
                     help='run the case without the NDOB through the graph too')
     ap.add_argument('--out', default=str(ROOT / 'runs'), help='where bags and figures go')
     args = ap.parse_args()
-    t_start, cpu_start = time.perf_counter(), time.process_time()
+    t_start = time.perf_counter()
     loop_before = loop_seconds()
 
     from teleop_ndob_ros.cli import eprint, format_metrics_table
@@ -205,7 +208,7 @@ def main() -> int:
                 row.update(off['metrics'][bag])
                 did.append(f'{row["label"]}: the offline simulator, {off["steps"]} steps '
                            f'({off["seconds"][bag]:.0f} s in the worker)')
-        paths, fig_s, fig_cpu = figures.result()
+        paths, fig_s, _fig_cpu = figures.result()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     print(format_metrics_table(rows))
@@ -217,10 +220,7 @@ def main() -> int:
     total = time.perf_counter() - t_start
     print(f'demo: {"; ".join(did)}; the graph waited {wait_s:.1f} s for the worker; '
           f'{total:.0f} s in all')
-    # The critical path in CPU seconds: this process (the graph, its DDS threads, the
-    # check) and the figures after it; the worker's offline runs overlap the graph.
-    critical_cpu = time.process_time() - cpu_start + fig_cpu
-    _print_projection(total, critical_cpu, t_graph, graph_rates, loop_before, loop_seconds())
+    _print_projection(total, t_graph, graph_rates, loop_before, loop_seconds())
     return 0
 
 
@@ -228,24 +228,28 @@ def _verdict(projected: float) -> str:
     return f'{"within" if projected < GOAL_S else "over"} the {GOAL_S:.0f} s goal'
 
 
-def _print_projection(total: float, critical_cpu: float, t_graph: float, rates: list[float],
+def _print_projection(total: float, t_graph: float, rates: list[float],
                       loop_before: tuple[float, float], loop_after: tuple[float, float]
                       ) -> None:
-    """This machine's loop speed and the demo's time scaled to the reference machine: by
-    wall time (this machine as busy as it is now) and by CPU time (this machine quiet)."""
+    """This machine's loop speed and the demo's time scaled to the reference machine by the
+    loop's wall time; the loop's CPU time says how busy the machine is (the share of a core
+    this process got), and a busy machine makes the projection rough."""
     wall = (loop_before[0] + loop_after[0]) / 2
     cpu = (loop_before[1] + loop_after[1]) / 2
-    scale, scale_cpu = REFERENCE_LOOP_S / wall, REFERENCE_LOOP_S / cpu
+    scale = REFERENCE_LOOP_S / wall
+    share = cpu / wall
     print(f'demo: a 10 M-iteration Python loop takes {wall:.2f} s here now ({loop_before[0]:.2f}'
-          f' s at the start, {loop_after[0]:.2f} s at the end; CPU time {cpu:.2f} s, so this '
-          f'process got {cpu / wall:.0%} of a core); the slow reference machine (issue 12): '
-          f'{REFERENCE_LOOP_RANGE}, {REFERENCE_LOOP_S} s taken')
+          f' s at the start, {loop_after[0]:.2f} s at the end); the slow reference machine '
+          f'(issue 12) {REFERENCE_LOOP_RANGE}: it is {scale:.1f}x slower (at '
+          f'{REFERENCE_LOOP_S} s)')
     graph = ', '.join(f'{r:,.0f} steps/s here, about {r / scale:,.0f} there' for r in rates)
+    projected = total * scale
     print(f'demo: graph {graph}; the demo {total:.0f} s here ({t_graph:.0f} s of it the '
-          f'graph) -> about {total * scale:.0f} s on the reference machine as loaded as '
-          f'this one now, {_verdict(total * scale)}; from CPU time ({critical_cpu:.0f} s '
-          f'on the critical path) about {critical_cpu * scale_cpu:.0f} s on it with nothing '
-          f'else running, {_verdict(critical_cpu * scale_cpu)}')
+          f'graph) -> about {projected:.0f} s there, '
+          f'{"within" if projected < GOAL_S else "over"} the {GOAL_S:.0f} s goal')
+    if share < BUSY_SHARE:
+        print(f'demo: this machine is busy (the loop got {share:.0%} of a core): the '
+              'projection is rough; run the demo on a quiet machine for the figure')
 
 
 if __name__ == '__main__':

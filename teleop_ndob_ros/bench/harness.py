@@ -499,15 +499,13 @@ def measure_recorder(rates: Sequence[float], seconds: float, timeout_s: float
     ok = [r['recorded_rate'] for r in rec if r['lost'] == 0 and r['in_bag'] == r['published']]
     bare_ok = [b['received_rate'] for b in bare
                if b['lost'] == 0 and b['received'] == b['published']]
-    if not ok:
-        raise RuntimeError(f'the recorder dropped messages at every rate tried {list(rates)}')
-    return {'recorder_msgs_per_s': float(max(ok)),
+    return {'recorder_msgs_per_s': float(max(ok)) if ok else None,
             'bare_subscriber_msgs_per_s': float(max(bare_ok)) if bare_ok else None,
             'recorder_cpu_us_per_msg': float(np.median([r['cpu_us_per_msg'] for r in rec])),
             'bare_subscriber_cpu_us_per_msg': float(np.median([b['cpu_us_per_msg']
                                                               for b in bare])),
             'publisher_msgs_per_s': float(max(x['publish_rate'] for x in rec + bare)),
-            'rates': [float(r) for r in rates]}
+            'lost': {f'{r:g}': [x['lost'], b['lost']] for r, (x, b) in zip(rates, runs)}}
 
 
 # -- the whole bench --------------------------------------------------------------------------
@@ -633,6 +631,10 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
         rec = measure_recorder(st.recorder_rates, st.recorder_s,
                                timeout_s=min(left + 6.0, 600.0))
         result['recorder_msgs_per_s'] = rec['recorder_msgs_per_s']
+        if rec['recorder_msgs_per_s'] is None:
+            errors.append(f'recorder_msgs_per_s: the recorder dropped messages at every rate '
+                          f'tried {list(st.recorder_rates)} (lost, recorder and bare '
+                          f'subscriber: {rec["lost"]})')
     with _part('recorder_vs_raw_mcap', errors):
         from .ratios import recorder_vs_bare_subscriber, recorder_vs_raw_mcap
 

@@ -609,3 +609,21 @@ def test_chunks_are_in_log_time_order_whatever_the_write_order(tmp_path: Path) -
         got = [(m.log_time_ns, m.data) for m in r.messages()]
     sent = [(t, struct.pack('<4siI', b'\x00\x01\x00\x00', 0, i)) for i, t in enumerate(times)]
     assert sorted(got, key=lambda m: m[0]) == got and sorted(got) == sorted(sent)
+
+
+@pytest.mark.parametrize('as_bytes', [False, True], ids=['array', 'bytes'])
+def test_byte_rows_equal_a_fancy_index_gather_and_refuse_rows_past_the_end(
+        as_bytes: bool) -> None:
+    from teleop_ndob_ros.bag.codec import byte_rows
+
+    rng = np.random.default_rng(3)
+    buf = rng.integers(0, 256, size=5000, dtype=np.uint8)
+    starts = np.sort(rng.integers(0, 5000 - 40, size=300)).astype(np.int64)
+    src = buf.tobytes() if as_bytes else buf
+    want = buf[starts[:, None] + np.arange(1, 31)]
+    np.testing.assert_array_equal(byte_rows(src, starts, 30, first=1), want)
+    assert byte_rows(src, starts[:0], 30).shape == (0, 30)
+    with pytest.raises(IndexError):
+        byte_rows(src, np.array([5000 - 10], dtype=np.int64), 30)
+    with pytest.raises(IndexError, match='past a buffer of 5000 bytes'):
+        byte_rows(src, starts, 6000)

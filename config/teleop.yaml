@@ -42,7 +42,8 @@ master_sim:
     home_speed_rad_s: 0.2
     feedback.enabled: false      # bilateral (docs/bilateral.md): the master feels K_f d_hat
     feedback.gain: 0.0           # K_f, live
-    feedback.delay_steps: 0      # slave->master delay of d_hat (samples)
+    feedback.delay_steps: 0      # slave->master delay of d_hat (samples), loopback only
+    feedback.over_link: true     # with link.enabled, d_hat returns over the link (seed + 1)
     feedback.tdpa: "off"         # off, one_port, two_port
     feedback.space: joint        # joint, or task (through the Jacobians)
 

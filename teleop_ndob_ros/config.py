@@ -255,12 +255,16 @@ def node_params_yaml(rig: RigParams) -> dict[str, Any]:
 def write_params_file(rig: RigParams, path: Path) -> Path:
     """Write :func:`node_params_yaml` to ``path`` for ``--params-file``; bilateral: with
     the master's model and start under ``master.*`` in ``human_force``'s section (the
-    operator's intended path, core/human.py, is the master's own)."""
+    operator's intended path, core/human.py, is the master's own), and the link's
+    parameters under ``link.*`` in ``master_sim``'s (the slave→master path of ``d̂``)."""
     out = node_params_yaml(rig)
     if rig.master_sim.feedback.enabled:
         out['human_force']['ros__parameters'].update(
             {f'master.{k}': v for k, v in to_flat(rig.master_sim).items()
              if v != [] and not k.startswith('feedback.')})
+        # the slave→master path of d̂ is the link's model (scenario.feedback_link)
+        out['master_sim']['ros__parameters'].update(
+            {f'link.{k}': v for k, v in to_flat(rig.link).items()})
     path.write_text(yaml.safe_dump(out, sort_keys=False))
     return path
 

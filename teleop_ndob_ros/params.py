@@ -158,7 +158,12 @@ class FeedbackParams:
                        'estimate) and the operator is an impedance (human_force.impedance)')
     gain: float = _f(0.0, 'force-feedback gain K_f (N m on the master per N m of d_hat)',
                      range=(0.0, 10.0), live=True)
-    delay_steps: int = _f(0, 'slave->master delay of d_hat, whole samples', range=(0, 10**7))
+    delay_steps: int = _f(0, 'slave->master delay of d_hat, whole samples (the loopback '
+                          'path: with over_link and link.enabled, the link delays it)',
+                          range=(0, 10**7))
+    over_link: bool = _f(True, 'with link.enabled, d_hat returns over the link: the same '
+                         'delay, jitter, loss as master->slave, its own draws (seed '
+                         'link.seed + 1); false: the loopback path')
     tdpa: str = _f('off', 'time-domain passivity control on the feedback channel, per joint',
                    choices=TDPA_MODES)
     space: str = _f('joint', "where d_hat is reflected: 'joint', or 'task' (through the "

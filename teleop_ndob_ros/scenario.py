@@ -24,6 +24,7 @@ from .core.simulation import LoopSetup, SimResult
 from .params import (
     PROFILE_KINDS,
     CommonParams,
+    FeedbackParams,
     LinkParams,
     ParamError,
     ProfileParams,
@@ -218,8 +219,27 @@ def feedback_setup(rig: RigParams) -> FeedbackSetup | None:
     fb = rig.master_sim.feedback
     if not fb.enabled:
         return None
+    link, seed = feedback_link(fb, rig.link)
     return FeedbackSetup(gain=fb.gain, delay_steps=fb.delay_steps, tdpa=fb.tdpa,
-                         space=fb.space, human=rig.human_force.hand)
+                         space=fb.space, human=rig.human_force.hand, link=link,
+                         link_seed=seed)
+
+
+def feedback_link(fb: FeedbackParams, link: LinkParams) -> tuple[LinkSettings | None, int]:
+    """The slave→master path of ``d̂``: ``(settings, seed)`` of the link when the rig has
+    one and ``fb.over_link`` (the master→slave settings, the seed ``link.seed + 1`` so the
+    two directions draw independently); ``(None, 0)``: the loopback delay line.
+
+    :raises ParamError: ``fb.delay_steps`` set as well (two delays for one path).
+    """
+    if not (link.enabled and fb.over_link):
+        return None, 0
+    if fb.delay_steps:
+        raise ParamError(f'master_sim.feedback.delay_steps = {fb.delay_steps}: d_hat returns '
+                         'over the link (link.enabled, feedback.over_link), which sets its '
+                         'delay; expected 0, or feedback.over_link false (--feedback-loopback) '
+                         'for the loopback')
+    return link_settings(link), link.seed + 1
 
 
 def joint_limits(ttc: Any, joints: tuple[str, ...]) -> JointLimits | None:

@@ -96,14 +96,34 @@ def test_feedback_graph_equals_offline(feedback_run: tuple[RigParams, Path]) -> 
     {'gain': 0.4, 'tdpa': 'one_port'},
     {'gain': 0.4, 'tdpa': 'two_port', 'delay_steps': 7},
     # the master's samples across the lossy link node, d̂ back on the loopback
-    {'gain': 0.4, 'tdpa': 'one_port', 'delay_steps': 4,
+    {'gain': 0.4, 'tdpa': 'one_port', 'delay_steps': 4, 'over_link': False,
      'link': {'delay_ms': 5.0, 'loss_pct': 10.0, 'seed': 3}}],
-    ids=['one_port', 'two_port_delay7', 'one_port_with_link'])
+    ids=['one_port', 'two_port_delay7', 'one_port_with_link_loopback'])
 def test_tdpa_and_delayed_feedback_graph_equals_offline(tmp_path: Path,
                                                         feedback: dict[str, Any]) -> None:
     rig = _rig(**feedback)
     off = simulate_discrete(loop_setup(rig))
     assert np.max(off.extras['energy_dissipated']) > 0.0  # the controller acted
+    _run(rig, tmp_path / 'bag', single=True)
+    _check_against_offline(tmp_path / 'bag', off)
+
+
+#: a link with delay, jitter and loss: both directions cross it, each with its own draws
+LOSSY_LINK = {'delay_ms': 5.0, 'jitter': 'uniform', 'jitter_ms': 4.0, 'loss_pct': 15.0,
+              'seed': 3}
+
+
+@pytest.mark.parametrize('tdpa', ['one_port', 'two_port'])
+def test_feedback_over_the_seeded_link_graph_equals_offline(tmp_path: Path, tdpa: str) -> None:
+    rig = _rig(gain=0.4, tdpa=tdpa, link=LOSSY_LINK)
+    setup = loop_setup(rig)
+    assert setup.feedback is not None and setup.feedback.link is not None
+    assert setup.feedback.link_seed == LOSSY_LINK['seed'] + 1  # its own draws
+    off = simulate_discrete(setup)
+    # the path is the link, not the loopback: the same rig with d̂ sent back directly differs
+    loopback = simulate_discrete(loop_setup(_rig(gain=0.4, tdpa=tdpa, link=LOSSY_LINK,
+                                                 over_link=False)))
+    assert np.max(np.abs(off.extras['tau_fb'] - loopback.extras['tau_fb'])) > 1e-3
     _run(rig, tmp_path / 'bag', single=True)
     _check_against_offline(tmp_path / 'bag', off)
 

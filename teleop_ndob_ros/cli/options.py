@@ -47,8 +47,10 @@ def _feedback_range(name: str) -> tuple[float, float]:
 
 
 def add_feedback_options(g: argparse._ArgumentGroup | argparse.ArgumentParser) -> None:
-    """``--feedback-gain --feedback-delay-steps --feedback-space --tdpa`` (``simulate`` and
-    ``run``): ``master_sim.feedback.*`` (docs/bilateral.md)."""
+    """``--feedback-gain --feedback-delay-steps --feedback-space --feedback-loopback
+    --tdpa`` (``simulate`` and ``run``): ``master_sim.feedback.*`` (docs/bilateral.md). The
+    slave→master path is the rig's link when it has one (the YAML ``link`` section,
+    ``simulate --master-*``), the same settings both ways."""
     lo, hi = _feedback_range('gain')
     g.add_argument('--feedback-gain', type=at.finite_float(lo, hi), default=None,
                    metavar='K_F', help='reflect K_f d̂ to the master, with the operator '
@@ -57,6 +59,9 @@ def add_feedback_options(g: argparse._ArgumentGroup | argparse.ArgumentParser) -
                    metavar='N', help='slave→master delay of d̂, whole samples')
     g.add_argument('--feedback-space', choices=('joint', 'task'), default='joint',
                    help='reflect d̂ per joint, or as the tip force through the Jacobians')
+    g.add_argument('--feedback-loopback', action='store_true',
+                   help='d̂ returns directly even when the master crosses a link (default: '
+                   'over the same link, back: its delay, jitter and loss, its own draws)')
     g.add_argument('--tdpa', choices=TDPA_MODES, default='off',
                    help='time-domain passivity control on the feedback channel')
 
@@ -72,7 +77,8 @@ def feedback_overrides(args: argparse.Namespace) -> dict[str, Any]:
         return {}
     return {'feedback.enabled': True, 'feedback.gain': gain,
             'feedback.delay_steps': args.feedback_delay_steps, 'feedback.tdpa': args.tdpa,
-            'feedback.space': args.feedback_space}
+            'feedback.space': args.feedback_space,
+            'feedback.over_link': not getattr(args, 'feedback_loopback', False)}
 
 
 def rig_from_args(args: argparse.Namespace) -> RigParams:

@@ -79,19 +79,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def bilateral_setup(setup: Any, args: argparse.Namespace) -> Any:
-    """``setup`` with the ``--feedback-*``, ``--tdpa`` and ``--observer`` flags applied."""
+    """``setup`` with the ``--observer`` flags applied (the ``--feedback-*`` and ``--tdpa``
+    flags are in the rig already, :func:`~.options.feedback_overrides`, and so is their
+    slave→master path: the link when the run has one)."""
     import dataclasses
 
-    from ..core.bilateral import FeedbackSetup
-
     used = args.estimate_used or ('momentum' if args.observer == 'momentum' else 'ndob')
-    fb = None
-    if args.feedback_gain is not None:
-        fb = FeedbackSetup(gain=args.feedback_gain, delay_steps=args.feedback_delay_steps,
-                           tdpa=args.tdpa, space=args.feedback_space)
-    elif args.tdpa != 'off' or args.feedback_delay_steps:
-        raise CliError('--tdpa and --feedback-delay-steps act on the feedback channel: '
-                       'expected --feedback-gain too')
     return dataclasses.replace(setup, observer=args.observer, estimate_used=used,
-                               momentum_gain=args.momentum_gain,
-                               feedback=fb if fb is not None else setup.feedback)
+                               momentum_gain=args.momentum_gain)

@@ -159,10 +159,14 @@ class BilateralMaster:
         ROS master adds the operator's ``τ_h`` it receives the same way)."""
         return tuple([a + float(b) for a, b in zip(tau_h, tau_fb)])
 
-    def feedback(self, k: int, x_m: Vec, x_s: Vec, d_hat: Vec) -> FloatArray:
+    def feedback(self, k: int, x_m: Vec, x_s: Vec, d_hat: Vec, *,
+                 now_ns: int | None = None) -> FloatArray:
         """``τ_fb`` at sample ``k``: ``d̂_k`` (with the slave state ``x_s``) sent over the
         slave→master path, what has arrived scaled by ``K_f``, passed through the passivity
-        controller; records ``τ_fb`` and the TDPA energies (:attr:`log`), N m."""
+        controller; records ``τ_fb`` and the TDPA energies (:attr:`log`), N m.
+
+        :param now_ns: the link's time of sample ``k`` (default ``k`` periods, the sample
+            stamps of lockstep and offline; realtime: the tick's ROS time)."""
         n, K_f = self.n, self.setup.gain
         qd_m = np.array(x_m[n:], dtype=float)
         dh = np.array(d_hat, dtype=float)
@@ -172,7 +176,8 @@ class BilateralMaster:
         if self._task and self._slave is not None:
             Js = np.asarray(self._slave.jacobian(np.array(x_s[:n], dtype=float)), dtype=float)
             sent = np.linalg.lstsq(Js.T, dh, rcond=None)[0]  # F = (J_sᵀ)⁺ d̂
-        arrived, e_arrived = self._send_and_receive(k, (sent, e_in))
+        arrived, e_arrived = self._send_and_receive(
+            k * self.period_ns if now_ns is None else now_ns, (sent, e_in))
         if self._task and self._master is not None:
             Jm = np.asarray(self._master.jacobian(np.array(x_m[:n], dtype=float)), dtype=float)
             arrived = Jm.T @ arrived  # τ = J_mᵀ F
@@ -202,15 +207,15 @@ class BilateralMaster:
         """A new ``K_f`` from the next sample on (validated as :class:`FeedbackSetup`'s)."""
         self.setup = dataclasses.replace(self.setup, gain=float(gain))
 
-    def _send_and_receive(self, k: int, packet: tuple[FloatArray, FloatArray]
+    def _send_and_receive(self, now: int, packet: tuple[FloatArray, FloatArray]
                           ) -> tuple[FloatArray, FloatArray]:
-        # The slave→master path: the newest packet that has arrived by sample k, held.
+        # The slave→master path: the newest packet that has arrived by now (ns), held (a
+        # lost one leaves the last value).
         if self._link is None:
             self._line.append(packet)
             if len(self._line) > self.setup.delay_steps:
                 self._held = self._line.popleft()
             return self._held
-        now = k * self.period_ns
         self._link.send(now, packet)
         got = self._link.deliver(now)
         for seq, payload in got:  # a reordered older packet never replaces a newer one

@@ -22,8 +22,11 @@ Bilateral (``feedback.enabled``, docs/bilateral.md): the master also gets the jo
 :func:`~teleop_ndob_ros.core.simulation.run_loop` applies it: ``τ_h`` the operator's
 impedance (``human/felt_torque`` = ``-τ_h`` from ``human_force``), ``τ_fb`` from
 :meth:`~teleop_ndob_ros.core.bilateral.BilateralMaster.feedback` on the slave's estimate
-``ndob/disturbance_estimate`` and state ``slave/joint_states`` (the loopback path, delayed
-``feedback.delay_steps`` samples; TDPA per joint on the master side). Lockstep, sample k:
+``ndob/disturbance_estimate`` and state ``slave/joint_states`` over the slave→master path:
+with ``link.enabled`` and ``feedback.over_link`` the link's model (its parameters under
+``link.*``, seed ``link.seed + 1``), sent and read at the sample stamps as the ``link`` node
+does and as the offline loop does; otherwise loopback, delayed ``feedback.delay_steps``
+samples; TDPA per joint on the master side. Lockstep, sample k:
 the state at ``t_k`` is published as soon as the arm is there (it does not depend on the
 torques of sample k); once ``-τ_h,k``, ``d̂_k`` and the slave's sample k are in, ``q̈_m,k``
 follows on ``master/joint_accelerations`` (the ttc pairs the two by count), with ``τ_fb``
@@ -48,8 +51,8 @@ from ..core.bilateral import BilateralMaster, FeedbackSetup
 from ..core.errors import CoreError, DivergenceError
 from ..core.homing import HomingMove
 from ..core.plant import SimulatedArm
-from ..params import MasterSimParams, ParamError
-from ..scenario import node_model, task_dim
+from ..params import LinkParams, MasterSimParams, ParamError
+from ..scenario import feedback_link, node_model, task_dim
 from .auth import NodeAuth
 from .base import RigNode, run_node
 from .convert import (
@@ -62,6 +65,7 @@ from .convert import (
     parse_joint_state,
     vector,
 )
+from .parameters import declare_params
 from .qos import pub_qos, sub_qos
 
 #: the rig's publishers of the bilateral inputs (an outsider's message is rejected)
@@ -130,9 +134,13 @@ class MasterSimNode(RigNode):
             raise ParamError(f'{self.get_name()}.feedback.enabled: the operator model holds '
                              'the path from q0_rad; expected neither start_from_slave nor '
                              'home with force feedback')
+        # the slave→master path: the rig's link (the runner writes its parameters under
+        # link.*), read at the sample stamps as the link node reads its own, or loopback
+        lp = declare_params(self, LinkParams, prefix='link.', section='link')
+        link, seed = feedback_link(fb, lp)
         try:
             setup = FeedbackSetup(gain=fb.gain, delay_steps=fb.delay_steps, tdpa=fb.tdpa,
-                                  space=fb.space)
+                                  space=fb.space, link=link, link_seed=seed)
         except CoreError as exc:
             raise ParamError(f'{self.get_name()}.feedback: {exc}') from None
         # the arms are kinematically identical: the slave's Jacobian (task space) is the
@@ -199,7 +207,7 @@ class MasterSimNode(RigNode):
         self._publish_accel(stamp, self.arm.acceleration(t, force), t)
         self.step_done()
 
-    def _apply_feedback(self, k: int) -> None:
+    def _apply_feedback(self, k: int, now_ns: int | None = None) -> None:
         """Set the joint torque ``τ_h + τ_fb`` held from now on, and publish ``τ_fb`` and the
         TDPA energies (core/bilateral.py, the loop's own calls)."""
         bil = self.bilateral
@@ -209,7 +217,9 @@ class MasterSimNode(RigNode):
         d_hat = zero if self._est is None else self._est[1]
         x_s = zero * 2 if self._slave_x is None else self._slave_x[1]
         tau_h = zero if self._felt is None else tuple((-self._felt[1]).tolist())
-        tau_fb = bil.feedback(k, self.arm.xc, x_s, d_hat)
+        # the link's time: lockstep the sample stamp (k periods), realtime the tick's
+        tau_fb = bil.feedback(k, self.arm.xc, x_s, d_hat,
+                              now_ns=None if self.lockstep else now_ns)
         self.arm.joint_torque_c = bil.combine(tau_h, tau_fb)
         stamp = self.stamp_of(k) if self.lockstep else (self.last_ns or 0)
         W, alpha, e_pc = bil.energies()
@@ -295,7 +305,7 @@ class MasterSimNode(RigNode):
             if last is not None and self._force_prev is not None:
                 self._integrate(self.t_at(last), (stamp_ns - last) / 1e9, force)
             if self.bilateral is not None:  # the newest inputs, held until the next tick
-                self._apply_feedback(self._fb_k)
+                self._apply_feedback(self._fb_k, stamp_ns)
                 self._fb_k += 1
             self._publish(t, stamp_ns, force)
         self._force_prev = force

@@ -4,10 +4,10 @@
   force the operator feels against the disturbance the slave meets (RMS, correlation,
   :func:`~teleop_ndob_ros.core.metrics.transparency_metrics`) and, when the momentum observer
   ran, its estimation error beside the NDOB's.
-* :func:`tdpa_comparison` and :func:`plot_tdpa`: the spring-wall case of
-  ``test/test_core_bilateral.py`` at several round-trip delays, without and with the
-  passivity controller; per joint the master angle, the observed energy ``W`` and the
-  damping ``α`` added (matplotlib object API, Agg canvas: no pyplot).
+* :func:`tdpa_comparison` and :func:`plot_tdpa`: the spring-wall case (as in
+  ``test/test_core_bilateral.py``) at several round-trip delays through the link model, half
+  each way, without and with the passivity controller; per joint the master angle, the
+  observed energy ``W`` and the damping ``α`` added (matplotlib object API, Agg canvas: no pyplot).
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ import numpy as np
 
 from ..core.bilateral import FeedbackSetup, JointSpring
 from ..core.errors import DivergenceError
+from ..core.link import LinkSettings
 from ..core.metrics import error_metrics, transparency_metrics
+from ..core.prediction import MasterLinkSetup
 from ..core.profiles import Constant
 from ..core.simulation import LoopSetup, SimResult, simulate_discrete
 
@@ -47,17 +49,25 @@ def bilateral_metrics(res: SimResult, *, feedback_gain: float | None, t_from_s: 
 
 
 def spring_wall_setup(base: LoopSetup, *, gain: float, round_trip_steps: int, tdpa: str,
-                      stiffness_Nm_per_rad: float = 100.0) -> LoopSetup:
+                      stiffness_Nm_per_rad: float = 100.0, seed: int = 0) -> LoopSetup:
     """``base`` with a joint spring at the slave's start as the environment, the operator
-    holding still, the master nudged 0.1 rad off, and the round trip split between the
-    command path (``delay_steps``) and the feedback path."""
+    holding still, the master nudged 0.1 rad off, and the round trip split between the two
+    directions of the link model (core/link.py, as the ``link`` node and the feedback path
+    of the ROS graph): the master's samples reach the ttc ``D - D // 2`` samples late (no
+    prediction, the hold's timeout past that delay), ``d̂`` returns ``D // 2`` samples late;
+    ``seed`` seeds the master→slave direction, ``seed + 1`` the way back."""
     q0 = np.asarray(base.q0_slave, dtype=float)
+    period_s = 1.0 / base.rate_hz
+    forward_s = (round_trip_steps - round_trip_steps // 2) * period_s
+    back = LinkSettings(delay_s=round_trip_steps // 2 * period_s)
     return dataclasses.replace(
         base, human_force=Constant(np.zeros(len(np.asarray(base.human_force.value(0.0))))),
         disturbance=JointSpring(stiffness_Nm_per_rad, q0),
         q0_master=q0 + 0.1 * (-1.0) ** np.arange(len(q0)),
-        delay_steps=round_trip_steps - round_trip_steps // 2, max_state_norm=1e3,
-        feedback=FeedbackSetup(gain=gain, delay_steps=round_trip_steps // 2, tdpa=tdpa))
+        delay_steps=0, max_state_norm=1e3,
+        master_link=MasterLinkSetup(LinkSettings(delay_s=forward_s), seed,
+                                    timeout_s=forward_s + 0.1),
+        feedback=FeedbackSetup(gain=gain, tdpa=tdpa, link=back, link_seed=seed + 1))
 
 
 def tdpa_comparison(base: LoopSetup, *, gain: float, delays_steps: Sequence[int],

@@ -186,6 +186,18 @@ def test_a_bad_live_feedback_gain_is_refused_named_and_counted(ros_context: Any,
     assert node.live_rejected == {'feedback.gain': 1}
 
 
+def test_master_sim_takes_the_rigs_link_for_the_way_back(ros_context: Any, executor: Any,
+                                                         tmp_path: Path) -> None:
+    node = make_node(MasterSimNode, ros_context, _rig(gain=0.4, link=LOSSY_LINK), tmp_path,
+                     executor)
+    assert node.bilateral is not None and node.bilateral.link is not None
+    s = node.bilateral.link.settings
+    assert (s.delay_s, s.jitter_s, s.loss_prob) == (0.005, 0.004, 0.15)
+    assert node.bilateral.link.seed == LOSSY_LINK['seed'] + 1
+    d = node.diagnostic_values()
+    assert d['feedback_path'] == 'link' and d['feedback_link.sent'] == '0'
+
+
 def test_a_live_feedback_gain_without_feedback_is_refused(ros_context: Any, executor: Any,
                                                           tmp_path: Path) -> None:
     node = make_node(MasterSimNode, ros_context, _rig(), tmp_path, executor)
@@ -194,12 +206,17 @@ def test_a_live_feedback_gain_without_feedback_is_refused(ros_context: Any, exec
     assert node.live_rejected == {'feedback.gain': 1}
 
 
+@pytest.mark.parametrize('link', [None, {'delay_ms': 30.0, 'loss_pct': 10.0, 'seed': 5}],
+                         ids=['loopback', 'over_link'])
 def test_realtime_feedback_runs_and_one_port_tdpa_keeps_the_observed_energy_non_negative(
-        tmp_path: Path) -> None:
-    over = {'common': {'duration_s': 1.5, 't_from_s': 0.5, 'timing': 'realtime',
-                       'rate_hz': 100.0},
-            'master_sim': {'feedback.enabled': True, 'feedback.gain': 0.4,
-                           'feedback.tdpa': 'one_port'}}
+        tmp_path: Path, link: dict[str, Any] | None) -> None:
+    over: dict[str, Any] = {
+        'common': {'duration_s': 1.5, 't_from_s': 0.5, 'timing': 'realtime',
+                   'rate_hz': 100.0},
+        'master_sim': {'feedback.enabled': True, 'feedback.gain': 0.4,
+                       'feedback.tdpa': 'one_port'}}
+    if link is not None:  # both directions over the link, d̂ sent at the tick's ROS time
+        over['link'] = {'enabled': True, **link}
     bag = tmp_path / 'rt'
     _run(rig_for(**over), bag, single=False)
     with BagReader(bag) as r:

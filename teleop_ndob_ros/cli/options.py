@@ -56,7 +56,8 @@ def add_feedback_options(g: argparse._ArgumentGroup | argparse.ArgumentParser) -
                    metavar='K_F', help='reflect K_f d̂ to the master, with the operator '
                    "modelled as an impedance (0: the model alone, bit for bit today's loop)")
     g.add_argument('--feedback-delay-steps', type=at.bounded_int(0, at.MAX_STEPS), default=0,
-                   metavar='N', help='slave→master delay of d̂, whole samples')
+                   metavar='N', help='slave→master delay of d̂ on the loopback, whole samples '
+                   '(over a link, the link sets it)')
     g.add_argument('--feedback-space', choices=('joint', 'task'), default='joint',
                    help='reflect d̂ per joint, or as the tip force through the Jacobians')
     g.add_argument('--feedback-loopback', action='store_true',

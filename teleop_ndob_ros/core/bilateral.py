@@ -203,6 +203,11 @@ class BilateralMaster:
             return z, z, z
         return pc.W.copy(), pc.alpha.copy(), pc.E_pc.copy()
 
+    @property
+    def link(self) -> LinkModel[tuple[FloatArray, FloatArray]] | None:
+        """The slave→master link model (its counters), None on the loopback."""
+        return self._link
+
     def set_gain(self, gain: float) -> None:
         """A new ``K_f`` from the next sample on (validated as :class:`FeedbackSetup`'s)."""
         self.setup = dataclasses.replace(self.setup, gain=float(gain))

@@ -380,6 +380,12 @@ class MasterSimNode(RigNode):
             out['homing_duration_s'] = f'{self.homing.duration_s:.3f}'
         if self.bilateral is not None:
             out['feedback_gain'] = repr(self.bilateral.setup.gain)
+            m = self.bilateral.link
+            out['feedback_path'] = 'loopback' if m is None else 'link'
+            if m is not None:  # the slave→master direction's own counts
+                out.update({f'feedback_link.{k}': str(v) for k, v in (
+                    ('sent', m.sent), ('lost', m.lost), ('delivered', m.delivered),
+                    ('in_flight', m.in_flight))})
         out.update({f'rejected_live.{k}': str(v) for k, v in self.live_rejected.items()})
         return out
 

@@ -394,7 +394,9 @@ def test_realtime_an_outsiders_torque_is_never_applied(tmp_path: Path) -> None:
     found = [f for f in res.verdict.findings if f.cause == 'rejections']
     assert any(f.node == 'slave_sim' and 'unauthenticated' in f.message for f in found), \
         res.verdict.findings
-    assert sent > 10 and len(effort) > 0, (sent, len(effort))
+    # How many it sent depends on when discovery matched it on this machine: one is enough,
+    # and the slave's own count below shows its commands arrived and were refused.
+    assert sent > 0 and len(effort) > 0, (sent, len(effort))
     assert not np.any(np.all(effort == [777.0, -777.0], axis=1))
     diag = _final_diagnostics(tmp_path / 'rt')
     assert int(diag['slave_sim'][f'rejected.{CMD}.unauthenticated']) > 0

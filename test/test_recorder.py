@@ -253,7 +253,8 @@ def test_console_script_closes_the_bag_on_sigint(tmp_path: Path, domain_id: int)
         line = proc.stderr.readline()
         assert 'recording' in line, line
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 0
+        rc = proc.wait(timeout=30)
+        assert rc == 0, (rc, proc.stderr.read()[-3000:])
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -342,3 +342,54 @@ def test_codec_bench_gives_both_figures_of_each_job() -> None:
     for job in ('parse', 'clock', 'columns', 'encode'):
         assert figs[f'{job}_ours_s'] > 0 and figs[f'{job}_rosbags_s'] > 0
         assert figs[f'{job}_ratio'] == figs[f'{job}_rosbags_s'] / figs[f'{job}_ours_s']
+
+
+def _parse_outcome(parse, data):
+    try:
+        out = parse(data)
+    except BadInputError as exc:
+        return ('rejected', exc.reason)
+    if isinstance(out, tuple):  # parse_float64_multiarray: (labels, data)
+        return (out[0], out[1].astype('<f8').tobytes())  # bytes: NaN equals itself
+    return (out.stamp_ns, out.frame_id, out.name,
+            *(getattr(out, f).astype('<f8').tobytes() for f in JointStateReader.FIELDS))
+
+
+@pytest.mark.parametrize('kind', ['joint_state', 'float64_multiarray'])
+def test_codec_learnt_layouts_parse_as_the_cursor_does(kind):
+    # The per-message parsers read a message of a layout seen before at its known offsets
+    # (bag/codec.py, _Shape). Every one-byte change of such a message (same length) must
+    # parse as the full cursor parse does with nothing learnt: the same fields, or the same
+    # rejection.
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from teleop_ndob_ros.bag import codec
+
+    if kind == 'joint_state':
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = 3, 5000
+        m.header.frame_id = 'tg1:' + '0123456789abcdef' * 2
+        m.name, m.position, m.velocity, m.effort = JOINTS, [0.1, 0.2], [0.3, 0.4], [1.0, 2.0]
+        parse, cache = codec.parse_joint_state, codec._js_shapes
+    else:
+        m = Float64MultiArray()
+        m.layout.dim = [MultiArrayDimension(label='tg1:00000000000000001234:abcd', size=2,
+                                            stride=2)]
+        m.data = [0.5, -1.5]
+        parse, cache = codec.parse_float64_multiarray, codec._fm_shapes
+    good = serialize_message(m)
+    for i in range(len(good)):
+        for v in (0x00, 0x01, 0x7f, 0xc3, 0xff):
+            b = bytearray(good)
+            b[i] = v
+            data = bytes(b)
+            cache.clear()
+            parse(good)  # learnt: the layout of the unchanged message
+            warm = _parse_outcome(parse, data)
+            cache.clear()
+            cold = _parse_outcome(parse, data)
+            assert warm == cold, (i, v)
+    cache.clear()
+    assert _parse_outcome(parse, good) == _parse_outcome(parse, good)  # cold, then warm

@@ -35,6 +35,7 @@ a string's length counts its terminating NUL.
 
 from __future__ import annotations
 
+import operator
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -178,12 +179,99 @@ def leading_stamp_ns(data: bytes) -> int:
     return int(sec) * _NS + int(nsec)
 
 
+class _Shape:
+    """The structure of one message layout, learnt from a full parse: the messages of a
+    stream share it (same joints, sizes and tag lengths) and differ only in the stamp, the
+    free strings (``frame_id``, labels: the rig's tags) and the float payload.
+
+    A message whose length and every structural byte (everything but those, the padding
+    and the trailing bytes) equal this one's parses to the same offsets, so it is read
+    without the cursor. ``fixed`` are the structural slices, ``free`` the ``(start, size)``
+    of each free string, ``arrays`` the ``(start, count)`` of each float64 sequence;
+    ``stamp``: bytes 4..12 are a stamp (varying), not structure.
+    """
+
+    __slots__ = ('arrays', 'expected', 'f64', 'fixed', 'free', 'span', 'strings')
+
+    def __init__(self, data: Any, free: Sequence[tuple[int, int]],
+                 arrays: Sequence[tuple[int, int]], end: int, strings: list[str],
+                 f64: np.dtype[Any], *, stamp: bool) -> None:
+        cuts = sorted([*([(4, 12)] if stamp else []), *((s, s + n) for s, n in free),
+                       *((s, s + 8 * c) for s, c in arrays)])
+        fixed, at = [], 0
+        for a, b in cuts:
+            if a > at:
+                fixed.append(slice(at, a))
+            at = max(at, b)
+        if end > at:
+            fixed.append(slice(at, end))
+        self.fixed = operator.itemgetter(*fixed, slice(0, 0))  # always a tuple
+        self.expected = self.fixed(bytes(data))
+        self.free = tuple(free)
+        self.arrays = tuple(arrays)
+        self.strings = strings
+        self.f64 = f64
+        # one float64 view over all the sequences, when their starts share the alignment
+        # (JointState: 8 bytes of count and padding between them), sliced per sequence
+        full = [(s, c) for s, c in arrays if c]
+        self.span: tuple[int, int, tuple[slice | None, ...]] | None = None
+        if full and all((s - full[0][0]) % 8 == 0 for s, _ in full):
+            first = full[0][0]
+            last = full[-1][0] + 8 * full[-1][1]
+            self.span = (first, (last - first) // 8,
+                         tuple(slice((s - first) // 8, (s - first) // 8 + c) if c else None
+                               for s, c in arrays))
+
+
+_new_raw = object.__new__  # every slot is set below: no __init__ defaults to build
+#: learnt shapes by message length, per type; bounded (a stream of ever new shapes, an
+#: outsider's, falls back to the full parse and is not cached beyond this).
+_SHAPES_MAX = 64
+_js_shapes: dict[int, _Shape] = {}
+_fm_shapes: dict[int, _Shape] = {}
+
+
+def _learn(cache: dict[int, _Shape], data: Any, shape: _Shape) -> None:
+    if len(cache) >= _SHAPES_MAX:
+        cache.clear()
+    cache[len(data)] = shape
+
+
+def _views(data: Any, shape: _Shape) -> list[F64Array]:
+    f64 = shape.f64
+    if shape.span is not None:
+        first, count, cuts = shape.span
+        whole = np.frombuffer(data, dtype=f64, count=count, offset=first)
+        out = [np.empty(0) if c is None else whole[c] for c in cuts]
+    else:
+        out = [np.frombuffer(data, dtype=f64, count=c, offset=s) if c else np.empty(0)
+               for s, c in shape.arrays]
+    return out if f64.isnative else [a.astype(np.float64) for a in out]
+
+
 def parse_joint_state(data: Any) -> RawJointState:
     """A serialized ``sensor_msgs/JointState`` (bytes from a ``raw=True`` subscription).
+
+    A message of a layout seen before (:class:`_Shape`) is read at its known offsets; any
+    other goes through the cursor, which checks every bound.
 
     :raises BadInputError: (``malformed``) if the bytes do not parse; (``bad_stamp``) for a
         negative second or a nanosecond field >= 1e9.
     """
+    shape = _js_shapes.get(len(data))
+    if shape is not None and shape.fixed(data) == shape.expected:
+        out = _new_raw(RawJointState)
+        (fs, fn), = shape.free
+        try:
+            out.frame_id = bytes(data[fs:fs + fn]).decode('utf-8')
+        except UnicodeDecodeError:
+            raise _malformed('sensor_msgs/JointState', data) from None
+        out.name = list(shape.strings)
+        out.position, out.velocity, out.effort = _views(data, shape)
+        cur_s = _LE[1] if data[1] & 1 else _BE[1]
+        sec, nsec = cur_s.unpack_from(data, 4)
+        out.stamp_ns = _checked_stamp(sec, nsec, 'header.stamp')
+        return out
     cur = _Cursor(data, 'sensor_msgs/JointState')
     out = RawJointState()
     try:
@@ -191,35 +279,50 @@ def parse_joint_state(data: Any) -> RawJointState:
             raise IndexError
         sec, nsec = cur.i32u32.unpack_from(data, 4)
         cur.o = 8
-        out.frame_id = cur.string()
+        frame = cur.string_at()
+        out.frame_id = bytes(data[frame[0]:frame[0] + frame[1]]).decode('utf-8')
         out.name = [cur.string() for _ in range(cur.count())]
-        out.position = cur.doubles()
-        out.velocity = cur.doubles()
-        out.effort = cur.doubles()
+        arrays = [cur.doubles_at() for _ in range(3)]
     except (IndexError, UnicodeDecodeError, struct.error, ValueError):
         raise _malformed('sensor_msgs/JointState', data) from None
     out.stamp_ns = _checked_stamp(sec, nsec, 'header.stamp')
+    shape = _Shape(data, (frame,), arrays, 4 + cur.o, list(out.name), cur.f64, stamp=True)
+    out.position, out.velocity, out.effort = _views(data, shape)
+    _learn(_js_shapes, data, shape)
     return out
 
 
 def parse_float64_multiarray(data: Any) -> tuple[list[str], F64Array]:
     """The ``layout.dim`` labels and the ``data`` of a serialized
     ``std_msgs/Float64MultiArray`` (``data`` as a read-only float64 view). The rig's own
-    messages carry their tag in the first label (``nodes/auth.py``).
+    messages carry their tag in the first label (``nodes/auth.py``). A layout seen before is
+    read at its known offsets (:class:`_Shape`).
 
     :raises BadInputError: (``malformed``) if the bytes do not parse.
     """
+    shape = _fm_shapes.get(len(data))
+    if shape is not None and shape.fixed(data) == shape.expected:
+        try:
+            labels = [bytes(data[s:s + n]).decode('utf-8') for s, n in shape.free]
+        except UnicodeDecodeError:
+            raise _malformed('std_msgs/Float64MultiArray', data) from None
+        return labels, _views(data, shape)[0]
     cur = _Cursor(data, 'std_msgs/Float64MultiArray')
     try:
-        labels = []
+        labels, free = [], []
         for _ in range(cur.count()):  # layout.dim: label, size, stride
-            labels.append(cur.string())
+            span = cur.string_at()
+            labels.append(bytes(data[span[0]:span[0] + span[1]]).decode('utf-8'))
+            free.append(span)
             cur.uint32()
             cur.uint32()
         cur.uint32()  # layout.data_offset
-        return labels, cur.doubles()
+        array = cur.doubles_at()
     except (IndexError, UnicodeDecodeError, struct.error, ValueError):
         raise _malformed('std_msgs/Float64MultiArray', data) from None
+    shape = _Shape(data, free, (array,), 4 + cur.o, [], cur.f64, stamp=False)
+    _learn(_fm_shapes, data, shape)
+    return labels, _views(data, shape)[0]
 
 
 def parse_float64_array(data: Any) -> F64Array:

@@ -48,6 +48,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..params import ParamError
 from .convert import BadInputError
 
@@ -62,6 +64,9 @@ _STAMP_DIGITS = 20
 #: the diagnostics names other publishers of a rejected topic at most this often (s).
 NAME_OUTSIDERS_EVERY_S = 2.0
 _Q = struct.Struct('<q')
+#: joint-name lists whose joined bytes a signer keeps (a rig has a few)
+_NAMES_KEEP = 16
+_F8 = np.dtype('<f8')
 
 
 class AuthError(ParamError):
@@ -129,18 +134,32 @@ class Signer:
         if len(key) != KEY_BYTES:
             raise AuthError(f'auth key: expected {KEY_BYTES} bytes, got {len(key)}')
         self._key = key
+        #: per topic, the keyed hash of ``topic + NUL``, copied for each tag (keying BLAKE2b
+        #: costs a compression of its own)
+        self._topics: dict[str, Any] = {}
+        self._names: dict[tuple[str, ...], bytes] = {}
 
     def tag(self, topic: str, stamp_ns: int, names: Iterable[str], *arrays: Any) -> str:
         """The hex tag of one message: ``topic``, ``stamp_ns``, joint ``names`` (may be
         empty) and float64 ``arrays`` (little-endian bytes)."""
-        h = hashlib.blake2b(key=self._key, digest_size=TAG_BYTES)
-        h.update(topic.encode())
-        h.update(b'\0')
-        h.update(_Q.pack(stamp_ns))
-        h.update('\0'.join(names).encode())
+        base = self._topics.get(topic)
+        if base is None:
+            base = hashlib.blake2b(key=self._key, digest_size=TAG_BYTES)
+            base.update(topic.encode())
+            base.update(b'\0')
+            self._topics[topic] = base
+        names = tuple(names)
+        joined = self._names.get(names)
+        if joined is None:
+            if len(self._names) >= _NAMES_KEEP:
+                self._names.clear()
+            joined = self._names[names] = '\0'.join(names).encode()
+        parts = [_Q.pack(stamp_ns), joined]
         for a in arrays:
-            h.update(_Q.pack(len(a)))
-            h.update(a.astype('<f8', copy=False).tobytes())
+            parts.append(_Q.pack(len(a)))
+            parts.append(a.tobytes() if a.dtype == _F8 else a.astype(_F8).tobytes())
+        h = base.copy()
+        h.update(b''.join(parts))
         return h.hexdigest()
 
     def frame_id(self, topic: str, stamp_ns: int, names: Sequence[str], *arrays: Any) -> str:

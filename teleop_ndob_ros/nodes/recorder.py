@@ -56,6 +56,12 @@ from ..topics import BY_NAME, CLOCK_TYPE, GRAPH_TOPICS, RECORDED_EXTRA, Topic
 
 _INFINITE_NS = 2**63 - 1
 _CLOCK_TOPIC = '/clock'
+#: after a wake that took messages, the take thread sleeps this long (s) so that the next
+#: wake takes a batch: each wake rebuilds the wait set and takes the GIL from the nodes
+#: (in ``single`` a lockstep step's 9 messages woke it up to 9 times: 30 % fewer steps/s).
+#: Timestamps come from the middleware, so the delay changes no log time; the queues
+#: (``queue_depth`` 1000) hold 1,000x more than a topic sends in that time at 1 kHz.
+TAKE_COALESCE_S = 0.001
 _CLOCK_HISTORY = 4096  # /clock samples kept to map receive times to sim time
 
 
@@ -416,6 +422,7 @@ class RecorderNode(Node):
             ready = wait_set.get_ready_entities('subscription')
             if ready:
                 self._take_ready([ptrs[p] for p in ready if p in ptrs], clock_handle)
+                time.sleep(TAKE_COALESCE_S)
 
     def _take_clock(self, handle: Any, raw: list[tuple[int, bytes, int, int, int]]) -> None:
         """Take every waiting /clock sample into the receive-time -> sim-time history."""

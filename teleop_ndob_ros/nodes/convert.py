@@ -216,6 +216,30 @@ class JointStateReader:
         check_finite(a, f)
         return a.copy() if perm is None else a[perm]
 
+    def _read_fast(self, msg: Any, perm: np.ndarray | None
+                   ) -> tuple[FloatArray | None, ...] | None:
+        """:meth:`read` of a message whose fields are all float64 vectors of the right
+        sizes and whose values pass :func:`check_finite` taken together (then each one
+        does); None for anything else, which :meth:`read` checks field by field."""
+        n = self.n
+        arrays: list[Any] = []
+        values: list[float] = []
+        for f in self.FIELDS:
+            a = getattr(msg, f)
+            if type(a) is not np.ndarray or a.dtype != np.float64 or a.ndim != 1:
+                return None
+            size = a.shape[0]
+            if size == 0 and f not in self.required:
+                arrays.append(None)
+            elif size == n:
+                values += a.tolist()
+                arrays.append(a.copy() if perm is None else a[perm])
+            else:
+                return None
+        if not sum(map(abs, values)) <= MAX_ABS:
+            return None
+        return tuple(arrays)
+
     def read(self, msg: Any) -> tuple[FloatArray | None, ...]:
         """``(position, velocity, effort)``, each ``(n,)`` in joint order (new arrays), or
         None for an optional field left empty.
@@ -223,6 +247,9 @@ class JointStateReader:
         :raises BadInputError: for any violation, naming the field.
         """
         perm = self._permutation(msg.name)
+        fast = self._read_fast(msg, perm)
+        if fast is not None:
+            return fast
         out: dict[str, FloatArray | None] = {}
         for f in self.required:
             out[f] = self._field(msg, f, perm, True)

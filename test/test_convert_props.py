@@ -393,3 +393,53 @@ def test_codec_learnt_layouts_parse_as_the_cursor_does(kind):
             assert warm == cold, (i, v)
     cache.clear()
     assert _parse_outcome(parse, good) == _parse_outcome(parse, good)  # cold, then warm
+
+
+@SETTINGS
+@given(steps=st.lists(st.tuples(st.integers(0, 2**62),
+                                st.sampled_from(['', 'a', 'tg1:' + 'f' * 32, 'é' * 3]),
+                                st.lists(finite, min_size=2, max_size=2)),
+                      min_size=1, max_size=4))
+def test_writers_serialized_form_is_rclpys(steps):
+    # Publishing a writer's message as bytes (nodes/convert.py wire_form) must send the
+    # message rclpy would have serialized from the message object, whatever was written,
+    # including frame ids and labels whose length changes between messages.
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from teleop_ndob_ros.bag.codec import (
+        float64_array_layout,
+        joint_state_layout,
+        padding_spans,
+    )
+    from teleop_ndob_ros.nodes.convert import Float64ArrayWriter, JointStateWriter, wire_form
+
+    full = JointStateWriter(JointState, JOINTS)
+    effort = JointStateWriter(JointState, JOINTS, fields=('effort',))
+    tagged = Float64ArrayWriter(Float64MultiArray, 2, MultiArrayDimension)
+    plain = Float64ArrayWriter(Float64MultiArray, 2)
+    for stamp, text, values in steps:
+        stamp %= 2**31 * 10**9
+        v = np.array(values)
+        full.write(stamp, v, -v, 2 * v)
+        effort.write(stamp, effort=v)
+        tagged.write(v)
+        plain.write(-v)
+        if text:
+            full.set_frame_id(text)
+            tagged.set_label(text)
+        for w in (full, effort, tagged, plain):
+            ours, rclpys = wire_form(w.msg), serialize_message(w.msg)
+            # equal but for the padding bytes, which rclpy leaves uninitialised, and the
+            # bytes serialize_message may leave after the message (a publish does not send
+            # them: the columnar bag reader checks that a message ends where its bytes do)
+            assert len(ours) <= len(rclpys)
+            assert joint_state_layout(ours) if w in (full, effort) else \
+                float64_array_layout(ours)
+            assert deserialize_message(ours, type(w.msg)) == w.msg
+            kind = 'joint_state' if w in (full, effort) else 'float64_array'
+            assert all(ours[a:a + n] == bytes(n) for a, n in padding_spans(ours, kind))
+            assert deserialize_message(rclpys, type(w.msg)) == w.msg
+    other = JointState()
+    assert wire_form(other) is other

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import operator
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -191,7 +191,7 @@ class _Shape:
     ``stamp``: bytes 4..12 are a stamp (varying), not structure.
     """
 
-    __slots__ = ('arrays', 'expected', 'f64', 'fixed', 'free', 'span', 'strings')
+    __slots__ = ('arrays', 'end', 'expected', 'f64', 'fixed', 'free', 'span', 'strings')
 
     def __init__(self, data: Any, free: Sequence[tuple[int, int]],
                  arrays: Sequence[tuple[int, int]], end: int, strings: list[str],
@@ -209,6 +209,7 @@ class _Shape:
         self.expected = self.fixed(bytes(data))
         self.free = tuple(free)
         self.arrays = tuple(arrays)
+        self.end = end  # where the message ends (trailing bytes after it are not its own)
         self.strings = strings
         self.f64 = f64
         # one float64 view over all the sequences, when their starts share the alignment
@@ -272,7 +273,12 @@ def parse_joint_state(data: Any) -> RawJointState:
         sec, nsec = cur_s.unpack_from(data, 4)
         out.stamp_ns = _checked_stamp(sec, nsec, 'header.stamp')
         return out
-    cur = _Cursor(data, 'sensor_msgs/JointState')
+    return _parse_joint_state_full(data)[0]
+
+
+def _parse_joint_state_full(data: Any, cursor: Callable[[Any, str], _Cursor] = _Cursor
+                            ) -> tuple[RawJointState, _Shape]:
+    cur = cursor(data, 'sensor_msgs/JointState')
     out = RawJointState()
     try:
         if cur.end < 8:
@@ -289,7 +295,7 @@ def parse_joint_state(data: Any) -> RawJointState:
     shape = _Shape(data, (frame,), arrays, 4 + cur.o, list(out.name), cur.f64, stamp=True)
     out.position, out.velocity, out.effort = _views(data, shape)
     _learn(_js_shapes, data, shape)
-    return out
+    return out, shape
 
 
 def parse_float64_multiarray(data: Any) -> tuple[list[str], F64Array]:
@@ -307,7 +313,14 @@ def parse_float64_multiarray(data: Any) -> tuple[list[str], F64Array]:
         except UnicodeDecodeError:
             raise _malformed('std_msgs/Float64MultiArray', data) from None
         return labels, _views(data, shape)[0]
-    cur = _Cursor(data, 'std_msgs/Float64MultiArray')
+    labels, shape = _parse_float64_multiarray_full(data)
+    return labels, _views(data, shape)[0]
+
+
+def _parse_float64_multiarray_full(data: Any,
+                                   cursor: Callable[[Any, str], _Cursor] = _Cursor
+                                   ) -> tuple[list[str], _Shape]:
+    cur = cursor(data, 'std_msgs/Float64MultiArray')
     try:
         labels, free = [], []
         for _ in range(cur.count()):  # layout.dim: label, size, stride
@@ -322,7 +335,53 @@ def parse_float64_multiarray(data: Any) -> tuple[list[str], F64Array]:
         raise _malformed('std_msgs/Float64MultiArray', data) from None
     shape = _Shape(data, free, (array,), 4 + cur.o, [], cur.f64, stamp=False)
     _learn(_fm_shapes, data, shape)
-    return labels, _views(data, shape)[0]
+    return labels, shape
+
+
+class _PadCursor(_Cursor):
+    """A cursor that notes where the alignment padding is (``(start, size)``)."""
+
+    __slots__ = ('pads',)
+
+    def __init__(self, data: Any, what: str, kinds: tuple[int, ...] = (0, 1)) -> None:
+        super().__init__(data, what, kinds)
+        self.pads: list[tuple[int, int]] = []
+
+    def align(self, a: int) -> None:
+        pad = -self.o % a
+        if pad:
+            self.pads.append((4 + self.o, pad))
+        self.o += pad
+
+
+def padding_spans(data: Any, kind: str) -> list[tuple[int, int]]:
+    """The alignment padding of a serialized ``JointState`` or ``Float64MultiArray``
+    (``(start, size)``, see :func:`variable_spans`): rclpy's ``serialize_message`` leaves
+    it uninitialised, a publish sends zeros."""
+    full = _parse_joint_state_full if kind == 'joint_state' else _parse_float64_multiarray_full
+    made: list[_PadCursor] = []
+
+    def cursor(d: Any, what: str) -> _PadCursor:
+        made.append(_PadCursor(d, what))
+        return made[-1]
+
+    full(data, cursor)
+    return made[0].pads
+
+
+def variable_spans(data: Any, kind: str
+                   ) -> tuple[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...], int]:
+    """Where a serialized ``JointState`` (``kind='joint_state'``) or ``Float64MultiArray``
+    (``'float64_array'``) varies from one message of its layout to the next: the free
+    strings (``(start, bytes)``: frame id, dim labels) and the float64 sequences (``(start,
+    count)``), offsets from the message start; and where the message ends (rclpy's
+    ``serialize_message`` may leave bytes after it). For writing messages from a template.
+
+    :raises BadInputError: (``malformed``) if the bytes do not parse.
+    """
+    full = _parse_joint_state_full if kind == 'joint_state' else _parse_float64_multiarray_full
+    shape = full(data)[1]
+    return shape.free, shape.arrays, shape.end
 
 
 def parse_float64_array(data: Any) -> F64Array:

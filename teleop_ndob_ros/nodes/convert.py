@@ -11,12 +11,18 @@ The rules (the safety issue): no non-finite number in any field (nor one beyond
 joints, each once (any order: the converter reorders to the node's joint order); stamps
 strictly increasing per topic and not further in the future than a tolerance beyond the
 node's latest known sim time.
+
+Longer than 400 lines because the readers, the writers and the writers' serialized form
+(:func:`wire_form`) are one contract on the same few message types: what a writer sends is
+what a reader accepts, and a change to one is checked against the other here.
 """
 
 from __future__ import annotations
 
 import array
 import math
+import struct
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -39,7 +45,7 @@ __all__ = [
     'MAX_ABS', 'MAX_SEQ', 'REASONS', 'BadInputError', 'Float64ArrayWriter', 'JointStateReader',
     'JointStateWriter', 'RawJointState', 'StampCheck', 'as_float_array', 'check_finite',
     'clock_ns_from_cdr', 'finite_or_none', 'parse_float64_array', 'parse_float64_multiarray',
-    'parse_joint_state', 'stamp_to_ns', 'vector',
+    'parse_joint_state', 'stamp_to_ns', 'vector', 'wire_form',
 ]
 
 #: the reasons a message is rejected; each is a diagnostics key suffix.
@@ -266,6 +272,70 @@ def _buffer(n: int) -> tuple[array.array[float], FloatArray]:
     return buf, np.frombuffer(buf, dtype=np.float64)
 
 
+class _Wire:
+    """A writer's message serialized once by rclpy; each :meth:`fill` writes the parts that
+    vary (stamp, the one free string: frame id or tag label, the float arrays) into a copy.
+
+    :param kind: ``joint_state`` or ``float64_array``.
+    :param fields: the writer's float fields, in the order :meth:`fill` gets them.
+    :param free: whether the message has its free string (a Float64MultiArray without a
+        ``layout.dim`` entry has none).
+    """
+
+    def __init__(self, msg: Any, kind: str, fields: Sequence[str], *, free: bool = True
+                 ) -> None:
+        from rclpy.serialization import serialize_message
+
+        from ..bag.codec import padding_spans, variable_spans
+
+        raw = serialize_message(msg)
+        strings, arrays, end = variable_spans(raw, kind)
+        # what a publish of the message object sends: the message, without the bytes
+        # serialize_message may leave after it, and zeros in its alignment padding
+        self.buf = bytearray(raw[:end])
+        for at, size in padding_spans(raw, kind):
+            self.buf[at:at + size] = bytes(size)
+        self.stamp = struct.Struct('<iI' if raw[1] & 1 else '>iI')
+        f64 = np.dtype('<f8' if raw[1] & 1 else '>f8')
+        self.free_at, self.free_len = strings[0] if free and strings else (0, -1)
+        # JointState: position, velocity, effort in the message; the writer's unfilled
+        # fields are empty there (no view)
+        spans = (dict(zip(JointStateReader.FIELDS, arrays, strict=True))
+                 if kind == 'joint_state' else {'data': arrays[0]})
+        self.fields = list(fields)
+        self.views = [np.frombuffer(self.buf, dtype=f64, count=spans[f][1], offset=spans[f][0])
+                      for f in self.fields]
+
+    def fill(self, stamp_ns: int | None, free: bytes | None, arrays: Sequence[FloatArray]
+             ) -> bytes:
+        buf = self.buf
+        if stamp_ns is not None:
+            self.stamp.pack_into(buf, 4, *divmod(stamp_ns, _NS))
+        if free:
+            buf[self.free_at:self.free_at + self.free_len] = free
+        for view, a in zip(self.views, arrays, strict=True):
+            view[:] = a
+        return bytes(buf)
+
+
+#: the live writers by the id of their message, for :func:`wire_form`
+_WRITERS: weakref.WeakValueDictionary[int, Any] = weakref.WeakValueDictionary()
+
+
+def _register(writer: Any) -> None:
+    _WRITERS[id(writer.msg)] = writer
+
+
+def wire_form(msg: Any) -> Any:
+    """What to hand ``Publisher.publish`` for ``msg``: a writer's message as its serialized
+    bytes (rclpy publishes ``bytes`` as they are, skipping the conversion of the message
+    object: ~10 us of a ~25 us JointState publish here), any other message unchanged."""
+    w = _WRITERS.get(id(msg))
+    if w is None or w.msg is not msg:
+        return msg
+    return w.serialized()
+
+
 class JointStateWriter:
     """One preallocated ``sensor_msgs/JointState`` whose arrays are written in place.
 
@@ -286,6 +356,10 @@ class JointStateWriter:
             setattr(self.msg, f, buf)
             self._views[f] = view
         self._stamp = self.msg.header.stamp
+        self._stamp_ns = 0
+        self._frame_id = b''
+        self._wire: _Wire | None = None
+        _register(self)
 
     def arrays(self) -> tuple[FloatArray, ...]:
         """``(position, velocity, effort)`` as written (an unfilled field is empty)."""
@@ -294,12 +368,14 @@ class JointStateWriter:
     def set_frame_id(self, frame_id: str) -> None:
         """``header.frame_id`` of the next publish (the rig's tag, :mod:`.auth`)."""
         self.msg.header.frame_id = frame_id
+        self._frame_id = frame_id.encode()
 
     def write(self, stamp_ns: int, position: FloatArray | None = None,
               velocity: FloatArray | None = None, effort: FloatArray | None = None) -> Any:
         """Fill the message and return it (the same object every call)."""
         st = self._stamp
         st.sec, st.nanosec = divmod(stamp_ns, _NS)
+        self._stamp_ns = stamp_ns
         v = self._views
         if position is not None:
             v['position'][:] = position
@@ -308,6 +384,17 @@ class JointStateWriter:
         if effort is not None:
             v['effort'][:] = effort
         return self.msg
+
+    def serialized(self) -> bytes:
+        """The message as written, serialized: the bytes ``serialize_message(self.msg)``
+        gives, from a template of its layout (rebuilt when the frame id's length changes),
+        so that publishing it skips rclpy's message conversion (:func:`wire_form`)."""
+        fid = self._frame_id
+        w = self._wire
+        if w is None or w.free_len != len(fid):
+            w = self._wire = _Wire(self.msg, 'joint_state',
+                                   [f for f in JointStateReader.FIELDS if f in self._views])
+        return w.fill(self._stamp_ns, fid, [self._views[f] for f in w.fields])
 
 
 class Float64ArrayWriter:
@@ -320,6 +407,9 @@ class Float64ArrayWriter:
         self._dim: Any = None
         if dim_type is not None:
             self._dim = dim_type(label='', size=n, stride=n)
+        self._label: bytes | None = None  # None: no layout.dim entry yet
+        self._wire: _Wire | None = None
+        _register(self)
 
     @property
     def values(self) -> FloatArray:
@@ -334,10 +424,20 @@ class Float64ArrayWriter:
         self._dim.label = label
         if not self.msg.layout.dim:
             self.msg.layout.dim = [self._dim]
+        self._label = label.encode()
 
     def write(self, values: FloatArray) -> Any:
         self._view[:] = values
         return self.msg
+
+    def serialized(self) -> bytes:
+        """The message as written, serialized (see :meth:`JointStateWriter.serialized`)."""
+        label = self._label
+        w = self._wire
+        if w is None or w.free_len != (-1 if label is None else len(label)):
+            w = self._wire = _Wire(self.msg, 'float64_array', ['data'],
+                                   free=label is not None)
+        return w.fill(None, label, [self._view])
 
 
 def finite_or_none(x: float) -> float | None:

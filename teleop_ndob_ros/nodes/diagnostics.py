@@ -19,6 +19,7 @@ from rclpy.duration import Duration
 
 from .. import topics
 from ..core.grid import NS_PER_S
+from .convert import wire_form
 from .qos import pub_qos
 from .timing import ClockedNode
 
@@ -62,7 +63,7 @@ class DiagnosedNode(ClockedNode):
             publish = pub.publish
 
             def counted(msg: Any) -> None:
-                publish(msg)
+                publish(wire_form(msg))  # a writer's message as its bytes (nodes/convert.py)
                 counters[key] += 1
             pub.publish = counted  # type: ignore[method-assign]
         return pub

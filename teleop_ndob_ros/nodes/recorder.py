@@ -489,7 +489,11 @@ class RecorderNode(Node):
             batch = [(i, d, r or now, s or r or now, q) for i, d, r, s, q in raw]
         if batch:
             self._queue.append(batch)
-            self._queued.set()
+            # set only when clear: the writer clears before it drains the queue, so a batch
+            # appended while the flag is set is drained anyway (Event.set notifies: 2 % of
+            # a lockstep step's GIL time when done for every batch)
+            if not self._queued.is_set():
+                self._queued.set()
 
     def _sim_times(self, item: tuple[int, bytes, int, int, int],
                    ) -> tuple[int, bytes, int, int, int]:

@@ -342,3 +342,104 @@ def test_codec_bench_gives_both_figures_of_each_job() -> None:
     for job in ('parse', 'clock', 'columns', 'encode'):
         assert figs[f'{job}_ours_s'] > 0 and figs[f'{job}_rosbags_s'] > 0
         assert figs[f'{job}_ratio'] == figs[f'{job}_rosbags_s'] / figs[f'{job}_ours_s']
+
+
+def _parse_outcome(parse, data):
+    try:
+        out = parse(data)
+    except BadInputError as exc:
+        return ('rejected', exc.reason)
+    if isinstance(out, tuple):  # parse_float64_multiarray: (labels, data)
+        return (out[0], out[1].astype('<f8').tobytes())  # bytes: NaN equals itself
+    return (out.stamp_ns, out.frame_id, out.name,
+            *(getattr(out, f).astype('<f8').tobytes() for f in JointStateReader.FIELDS))
+
+
+@pytest.mark.parametrize('kind', ['joint_state', 'float64_multiarray'])
+def test_codec_learnt_layouts_parse_as_the_cursor_does(kind):
+    # The per-message parsers read a message of a layout seen before at its known offsets
+    # (bag/codec.py, _Shape). Every one-byte change of such a message (same length) must
+    # parse as the full cursor parse does with nothing learnt: the same fields, or the same
+    # rejection.
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from teleop_ndob_ros.bag import codec
+
+    if kind == 'joint_state':
+        m = JointState()
+        m.header.stamp.sec, m.header.stamp.nanosec = 3, 5000
+        m.header.frame_id = 'tg1:' + '0123456789abcdef' * 2
+        m.name, m.position, m.velocity, m.effort = JOINTS, [0.1, 0.2], [0.3, 0.4], [1.0, 2.0]
+        parse, cache = codec.parse_joint_state, codec._js_shapes
+    else:
+        m = Float64MultiArray()
+        m.layout.dim = [MultiArrayDimension(label='tg1:00000000000000001234:abcd', size=2,
+                                            stride=2)]
+        m.data = [0.5, -1.5]
+        parse, cache = codec.parse_float64_multiarray, codec._fm_shapes
+    good = serialize_message(m)
+    for i in range(len(good)):
+        for v in (0x00, 0x01, 0x7f, 0xc3, 0xff):
+            b = bytearray(good)
+            b[i] = v
+            data = bytes(b)
+            cache.clear()
+            parse(good)  # learnt: the layout of the unchanged message
+            warm = _parse_outcome(parse, data)
+            cache.clear()
+            cold = _parse_outcome(parse, data)
+            assert warm == cold, (i, v)
+    cache.clear()
+    assert _parse_outcome(parse, good) == _parse_outcome(parse, good)  # cold, then warm
+
+
+@SETTINGS
+@given(steps=st.lists(st.tuples(st.integers(0, 2**62),
+                                st.sampled_from(['', 'a', 'tg1:' + 'f' * 32, 'é' * 3]),
+                                st.lists(finite, min_size=2, max_size=2)),
+                      min_size=1, max_size=4))
+def test_writers_serialized_form_is_rclpys(steps):
+    # Publishing a writer's message as bytes (nodes/convert.py wire_form) must send the
+    # message rclpy would have serialized from the message object, whatever was written,
+    # including frame ids and labels whose length changes between messages.
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from teleop_ndob_ros.bag.codec import (
+        float64_array_layout,
+        joint_state_layout,
+        padding_spans,
+    )
+    from teleop_ndob_ros.nodes.convert import Float64ArrayWriter, JointStateWriter, wire_form
+
+    full = JointStateWriter(JointState, JOINTS)
+    effort = JointStateWriter(JointState, JOINTS, fields=('effort',))
+    tagged = Float64ArrayWriter(Float64MultiArray, 2, MultiArrayDimension)
+    plain = Float64ArrayWriter(Float64MultiArray, 2)
+    for stamp, text, values in steps:
+        stamp %= 2**31 * 10**9
+        v = np.array(values)
+        full.write(stamp, v, -v, 2 * v)
+        effort.write(stamp, effort=v)
+        tagged.write(v)
+        plain.write(-v)
+        if text:
+            full.set_frame_id(text)
+            tagged.set_label(text)
+        for w in (full, effort, tagged, plain):
+            ours, rclpys = wire_form(w.msg), serialize_message(w.msg)
+            # equal but for the padding bytes, which rclpy leaves uninitialised, and the
+            # bytes serialize_message may leave after the message (a publish does not send
+            # them: the columnar bag reader checks that a message ends where its bytes do)
+            assert len(ours) <= len(rclpys)
+            assert joint_state_layout(ours) if w in (full, effort) else \
+                float64_array_layout(ours)
+            assert deserialize_message(ours, type(w.msg)) == w.msg
+            kind = 'joint_state' if w in (full, effort) else 'float64_array'
+            assert all(ours[a:a + n] == bytes(n) for a, n in padding_spans(ours, kind))
+            assert deserialize_message(rclpys, type(w.msg)) == w.msg
+    other = JointState()
+    assert wire_form(other) is other

@@ -100,11 +100,17 @@ def bag_metrics(bag: BagReader | str | os.PathLike[str], *, t_from_s: float | No
         link = bag_link_metrics(reader, t_from_s=m['t_from_s'])
         if link is not None:
             m['link'] = link
-        from .bilateral_bag import bag_bilateral_metrics  # force feedback (docs/bilateral.md)
+        from .bilateral_bag import bag_bilateral_metrics, bag_perceived_impedance
 
+        # force feedback (docs/bilateral.md)
         felt = bag_bilateral_metrics(reader, run, t_from_s=m['t_from_s'])
         if felt is not None:
             m['transparency'] = felt
+        try:
+            m['impedance']['perceived'] = bag_perceived_impedance(
+                reader, run, t_from_s=float(m['t_from_s']))
+        except ValueError as exc:
+            raise AnalysisError(f'{reader.path}: {exc}') from None
         return m
     finally:
         if reader is not bag:
@@ -158,9 +164,9 @@ def _run_metrics(run: AlignedRun, t_from_s: float | None, extra: dict[str, Any],
     m['commands'] = _summary(run.tau_t, run.tau, t_from)
     m['estimate'] = _summary(run.t, run.d_hat, t_from)
     m.update(observer_errors(run, float(m['t_from_s'])))
-    felt = run.feedback_estimate  # the torque felt is not in the bag: perceived unknown
-    m['impedance'] = {'perceived': None, 'rendered': None if felt is None or run.qd_m is None
-                      else impedance_fit(felt, run.q_m, run.qd_m, t=run.t,
+    sent = run.feedback_estimate  # perceived: from the felt torque, bag_metrics
+    m['impedance'] = {'perceived': None, 'rendered': None if sent is None or run.qd_m is None
+                      else impedance_fit(sent, run.q_m, run.qd_m, t=run.t,
                                          t_from_s=float(m['t_from_s']))}
     return m
 

@@ -98,7 +98,7 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
     limits is a :class:`ConfigError` naming the key before anything runs. An analytic rig is
     returned unchanged.
     """
-    from .params import HumanForceParams, MasterSimParams, NdobParams, SlaveSimParams, TtcParams
+    from .params import MasterSimParams, NdobParams, SlaveSimParams, TtcParams
     from .scenario import default_gains, has_wrench
 
     slave_robot = rig.slave_sim.robot
@@ -212,7 +212,7 @@ def with_robots(rig: RigParams, where: str) -> RigParams:
         p2=_gain(rig.ttc.p2, D.ttc.p2, p2, n))
     force = _profile_for(rig.human_force.force, m_task, 'human_force.force', where)
     return dataclasses.replace(
-        rig, common=common, human_force=HumanForceParams(force=force),
+        rig, common=common, human_force=dataclasses.replace(rig.human_force, force=force),
         master_sim=nodes['master_sim'], slave_sim=nodes['slave_sim'], ndob=nodes['ndob'],
         ttc=nodes['ttc'])
 

@@ -20,6 +20,9 @@ human_force:
     impedance: false             # bilateral: set from master_sim.feedback.enabled
     hand.stiffness_N_per_m: 300.0   # K_h, a relaxed grip (Tsuji et al. 1995)
     hand.damping_Ns_per_m: 10.0     # B_h (Tsuji et al. 1995; Gomi & Osu 1998)
+    intended_path: model         # the master's own path under the force; circle: the hand's
+    circle.radius_m: 0.09        # intended_path circle: radius (the ur5_payload loop)
+    circle.period_s: 10.0        # intended_path circle: one turn
 
 master_sim:
   ros__parameters:

@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .core.human import HumanArmParams
+from .core.human import INTENDED_PATHS, CirclePath, HumanArmParams
 from .core.momentum import OBSERVERS
 from .core.robot import TwoLinkParams
 from .core.tdpa import TDPA_MODES
@@ -141,15 +141,35 @@ class CommonParams:
                          range=(0.0, 1e6))
 
 
+def _core_field(dc: type, name: str) -> Any:
+    """A core dataclass's field (its default, description and range): one definition."""
+    f = dc.__dataclass_fields__[name]  # type: ignore[attr-defined]
+    return field(default=f.default, metadata=f.metadata)
+
+
+@dataclass(frozen=True)
+class CircleParams:
+    """``human_force.circle.*``: the hand circle of ``intended_path: circle``
+    (:class:`~.core.human.CirclePath`, in the task axes x, y, from the hand's start)."""
+
+    radius_m: float = _core_field(CirclePath, 'radius_m')
+    period_s: float = _core_field(CirclePath, 'period_s')
+
+
 @dataclass(frozen=True)
 class HumanForceParams:
     """``human_force``: the operator's force on the master end-effector."""
 
     force: ProfileParams = field(default_factory=lambda: ProfileParams(kind='paper'))
-    impedance: bool = _f(False, 'bilateral: the operator is an impedance about the path the '
-                         'force alone gives (publishes human/felt_torque); the params file '
+    impedance: bool = _f(False, 'bilateral: the operator is an impedance about the intended '
+                         'path (intended_path; publishes human/felt_torque); the params file '
                          'sets it from master_sim.feedback.enabled')
     hand: HumanArmParams = field(default_factory=HumanArmParams)
+    intended_path: str = _f('model', "bilateral: the operator's intended motion, 'model' (the "
+                            "path the force alone gives the master) or 'circle' (of the hand "
+                            'in task space from its start, circle.*: URDF arms)',
+                            choices=INTENDED_PATHS)
+    circle: CircleParams = field(default_factory=CircleParams)
 
 
 @dataclass(frozen=True)

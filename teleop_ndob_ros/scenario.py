@@ -15,6 +15,7 @@ import numpy as np
 from .core import profiles as pr
 from .core.bilateral import FeedbackSetup
 from .core.bounds import IssBounds, iss_bounds
+from .core.human import CirclePath
 from .core.limits import JointLimits
 from .core.link import LinkSettings
 from .core.metrics import error_metrics
@@ -26,6 +27,7 @@ from .params import (
     PROFILE_KINDS,
     CommonParams,
     FeedbackParams,
+    HumanForceParams,
     LinkParams,
     ParamError,
     ProfileParams,
@@ -224,7 +226,15 @@ def feedback_setup(rig: RigParams) -> FeedbackSetup | None:
     link, seed = feedback_link(fb, rig.link)
     return FeedbackSetup(gain=fb.gain, delay_steps=fb.delay_steps, tdpa=fb.tdpa,
                          space=fb.space, human=rig.human_force.hand, link=link,
-                         link_seed=seed)
+                         link_seed=seed, intended=intended_circle(rig.human_force))
+
+
+def intended_circle(hp: HumanForceParams) -> CirclePath | None:
+    """The operator's task-space intended path of ``human_force.intended_path`` (None: the
+    master's own path under the force, :func:`~.core.human.reference_path`)."""
+    if hp.intended_path != 'circle':
+        return None
+    return CirclePath(radius_m=hp.circle.radius_m, period_s=hp.circle.period_s)
 
 
 def feedback_link(fb: FeedbackParams, link: LinkParams) -> tuple[LinkSettings | None, int]:

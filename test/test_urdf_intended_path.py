@@ -60,3 +60,38 @@ def test_the_impedance_pulls_the_ur5_hand_along_the_circle(ur5: LoopSetup) -> No
         assert np.ptp(x[:, 1]) > CIRCLE.radius_m  # it moved along the circle
     assert errors[0] < CIRCLE.radius_m / 4, errors
     assert 3.0 < errors[0] / errors[1] < 5.0, errors
+
+
+@pytest.mark.parametrize('command', ['simulate', 'run'])
+def test_the_flags_set_the_rigs_intended_circle_for_simulate_and_run(command: str) -> None:
+    """One definition of ``--intended-path --circle-radius --circle-period``: both commands
+    put them in ``human_force`` (so the graph's node and the offline loop read the same), and
+    a URDF rig keeps them (and the hand's impedance) through its robot resolution."""
+    from teleop_ndob_ros.cli.app import build_parser
+    from teleop_ndob_ros.cli.options import rig_from_args
+
+    args = build_parser().parse_args([
+        command, '--scenario', 'ur5_payload', '--duration', '1', '--feedback-gain', '0.05',
+        '--intended-path', 'circle', '--circle-radius', '0.05', '--circle-period', '4'])
+    rig = rig_from_args(args)
+    assert rig.human_force.intended_path == 'circle'
+    setup = loop_setup(rig)
+    assert setup.feedback is not None
+    assert setup.feedback.intended == CirclePath(radius_m=0.05, period_s=4.0)
+    hand = load_rig(None, 'ur5_payload', {'human_force': {'hand.stiffness_N_per_m': 900.0}})
+    assert hand.human_force.hand.stiffness_N_per_m == 900.0
+
+
+@pytest.mark.parametrize(('argv', 'match'), [
+    (['--intended-path', 'circle'], 'expected --feedback-gain too'),
+    (['--feedback-gain', '0', '--circle-radius', '0.05'], 'expected --intended-path circle'),
+])
+def test_an_intended_circle_flag_that_would_do_nothing_is_refused(argv: list[str],
+                                                                  match: str) -> None:
+    from teleop_ndob_ros.cli.app import build_parser
+    from teleop_ndob_ros.cli.errors import CliError
+    from teleop_ndob_ros.cli.options import rig_from_args
+
+    args = build_parser().parse_args(['simulate', '--scenario', 'ur5_payload', *argv])
+    with pytest.raises(CliError, match=match):
+        rig_from_args(args)

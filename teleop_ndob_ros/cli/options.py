@@ -10,9 +10,17 @@ from typing import Any
 from .. import argtypes as at
 from ..config import load_config, resolve, sample_grid
 from ..core.errors import OutOfRangeError
+from ..core.human import INTENDED_PATHS
 from ..core.momentum import OBSERVERS, resolve_estimates
 from ..core.tdpa import TDPA_MODES
-from ..params import ESTIMATES, CommonParams, FeedbackParams, RigParams, flat_fields
+from ..params import (
+    ESTIMATES,
+    CommonParams,
+    FeedbackParams,
+    HumanForceParams,
+    RigParams,
+    flat_fields,
+)
 from .errors import CliError
 from .output import eprint
 
@@ -67,6 +75,44 @@ def add_feedback_options(g: argparse._ArgumentGroup | argparse.ArgumentParser) -
                    'over the same link, back: its delay, jitter and loss, its own draws)')
     g.add_argument('--tdpa', choices=TDPA_MODES, default='off',
                    help='time-domain passivity control on the feedback channel')
+    add_intended_path_options(g)
+
+
+def add_intended_path_options(g: argparse._ArgumentGroup | argparse.ArgumentParser) -> None:
+    """``--intended-path --circle-radius --circle-period``: ``human_force.intended_path``
+    and ``human_force.circle.*``, the operator's intended motion (docs/bilateral.md)."""
+    spec = {s.name: s for s in flat_fields(HumanForceParams)}
+    radius, period = spec['circle.radius_m'], spec['circle.period_s']
+    assert radius.range is not None and period.range is not None
+    g.add_argument('--intended-path', choices=INTENDED_PATHS, default=None,
+                   help="the operator's intended motion: the master's own (45) path (model), "
+                   'or a circle of the hand in task space from its start (URDF arms); '
+                   'default: human_force.intended_path')
+    g.add_argument('--circle-radius', type=at.finite_float(*radius.range), default=None,
+                   metavar='M', help=f'--intended-path circle: radius, m (default '
+                   f'{radius.default:g})')
+    g.add_argument('--circle-period', type=at.finite_float(*period.range), default=None,
+                   metavar='S', help=f'--intended-path circle: one turn, s (default '
+                   f'{period.default:g})')
+
+
+def intended_path_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``human_force`` overrides of :func:`add_intended_path_options`' flags.
+
+    :raises CliError: ``--intended-path circle`` without ``--feedback-gain`` (the operator
+        model runs only in the bilateral loop).
+    """
+    out: dict[str, Any] = {}
+    path = getattr(args, 'intended_path', None)
+    if path is not None:
+        if path != 'model' and getattr(args, 'feedback_gain', None) is None:
+            raise CliError('--intended-path acts on the bilateral loop: expected '
+                           '--feedback-gain too (0: the operator model without feedback)')
+        out['intended_path'] = path
+    for flag, key in (('circle_radius', 'circle.radius_m'), ('circle_period', 'circle.period_s')):
+        if getattr(args, flag, None) is not None:
+            out[key] = getattr(args, flag)
+    return out
 
 
 def feedback_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -130,6 +176,8 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
         overrides['master_sim'] = feedback
     if observers := observer_overrides(args):
         overrides['ndob'] = observers
+    if intended := intended_path_overrides(args):
+        overrides['human_force'] = intended
     cfg = load_config(args.config)
     if 'duration_s' in common and 't_from_s' not in common:
         # The file's t_from_s is for its own duration: a shorter run keeps its second half.
@@ -141,6 +189,12 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
                    f'scenario t_from_s = {base.common.t_from_s:g}; metrics from '
                    f't = {common["t_from_s"]:g} s (set --t-from to choose)')
     rig = resolve(cfg, args.scenario, overrides)
+    if (getattr(args, 'circle_radius', None) is not None
+            or getattr(args, 'circle_period', None) is not None) \
+            and rig.human_force.intended_path != 'circle':
+        raise CliError('--circle-radius and --circle-period shape the intended circle: '
+                       f'expected --intended-path circle, got human_force.intended_path = '
+                       f'{rig.human_force.intended_path!r}')
     try:
         resolve_estimates(rig.ndob.observer, rig.ndob.estimate_used, rig.ndob.feedback_estimate)
     except OutOfRangeError as exc:

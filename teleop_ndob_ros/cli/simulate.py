@@ -24,13 +24,6 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_link_options(p)  # the master across a link (docs/network.md)
     b = p.add_argument_group('bilateral (docs/bilateral.md)')
     add_feedback_options(b)
-    b.add_argument('--intended-path', choices=('model', 'circle'), default='model',
-                   help="the operator's intended motion: the master's own (45) path, or a "
-                   'circle of the hand in task space from its start (URDF arms)')
-    b.add_argument('--circle-radius', type=at.finite_float(0.0, 2.0), default=0.09,
-                   metavar='M', help='--intended-path circle: radius, m (default 0.09)')
-    b.add_argument('--circle-period', type=at.finite_float(0.0, 1e6, lo_open=True),
-                   default=10.0, metavar='S', help='--intended-path circle: one turn, s')
     add_observer_options(b)
     p.add_argument('--continuous', action='store_true',
                    help='continuous-time reference (solve_ivp) instead of the sampled loop')
@@ -51,7 +44,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         raise CliError(f"--delay-steps {args.delay_steps}: expected at most the run's "
                        f'{setup.steps} steps ({rig.common.duration_s:g} s at '
                        f'{rig.common.rate_hz:g} Hz); a longer delay never delivers a command')
-    setup = bilateral_setup(loop_setup(rig, delay_steps=args.delay_steps), args)
+    setup = loop_setup(rig, delay_steps=args.delay_steps)
     mode = 'continuous' if args.continuous else 'discrete'
     eprint(f'simulate: {args.scenario}, {mode}, {rig.common.duration_s} s at '
            f'{rig.common.rate_hz} Hz, NDOB {"on" if rig.ttc.use_observer else "off"}')
@@ -77,19 +70,3 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     emit(m, args, [m])
     return 0
 
-
-def bilateral_setup(setup: Any, args: argparse.Namespace) -> Any:
-    """``setup`` with ``--intended-path`` applied (the ``--feedback-*`` and ``--tdpa`` flags
-    are in the rig already: :func:`~.options.feedback_overrides`)."""
-    import dataclasses
-
-    from ..core.human import CirclePath
-
-    if args.intended_path == 'model':
-        return setup
-    if setup.feedback is None:
-        raise CliError('--intended-path acts on the bilateral loop: expected --feedback-gain '
-                       'too (0: the operator model without feedback)')
-    circle = CirclePath(radius_m=args.circle_radius, period_s=args.circle_period)
-    return dataclasses.replace(setup, feedback=dataclasses.replace(setup.feedback,
-                                                                   intended=circle))

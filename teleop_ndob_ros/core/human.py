@@ -90,6 +90,11 @@ class TaskPath:
     xd: FloatArray
 
 
+#: the operator's intended motion: the master's own path under the force (:func:`reference_path`)
+#: or a hand circle (:class:`CirclePath`)
+INTENDED_PATHS = ('model', 'circle')
+
+
 @dataclass(frozen=True)
 class CirclePath:
     """An intended circle of the hand (a task-space path for URDF arms, issue item 1): it
@@ -125,6 +130,16 @@ class CirclePath:
         xd[:, a] = -self.radius_m * w * np.sin(w * t)
         xd[:, b] = self.radius_m * w * np.cos(w * t)
         return TaskPath(x=x, xd=xd)
+
+
+def intended_path(master: RobotModel, q0: FloatArray, qd0: FloatArray, force: Profile,
+                  grid: SampleGrid, *, substeps: int = 1, circle: CirclePath | None = None
+                  ) -> ReferencePath | TaskPath:
+    """The operator's intended path on ``grid``: ``circle``'s from the hand's start, or
+    without one the master's own under ``force`` (:func:`reference_path`)."""
+    if circle is None:
+        return reference_path(master, q0, qd0, force, grid, substeps=substeps)
+    return circle.build(master, q0, grid)
 
 
 class HumanArm:

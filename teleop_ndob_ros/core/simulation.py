@@ -31,7 +31,7 @@ from scipy.integrate import solve_ivp
 from .bilateral import BilateralMaster, FeedbackSetup
 from .errors import DivergenceError, OutOfRangeError
 from .grid import SampleGrid
-from .human import HumanArm, ReferencePath, TaskPath, reference_path
+from .human import HumanArm, intended_path
 from .limits import JointLimits
 from .linalg import Vec, clip_c, join, split
 from .momentum import OBSERVERS, MomentumObserver, ObserverSet
@@ -163,10 +163,8 @@ def make_bilateral(setup: LoopSetup) -> BilateralMaster | None:
     if fb is None:
         return None
     grid = setup.grid
-    path: ReferencePath | TaskPath = (
-        reference_path(setup.master, setup.q0_master, setup.qd0_master, setup.human_force,
-                       grid, substeps=setup.substeps_master) if fb.intended is None
-        else fb.intended.build(setup.master, setup.q0_master, grid))
+    path = intended_path(setup.master, setup.q0_master, setup.qd0_master, setup.human_force,
+                         grid, substeps=setup.substeps_master, circle=fb.intended)
     return BilateralMaster(fb, HumanArm(setup.master, fb.human, path), setup.master.n, grid,
                            master=setup.master, slave=setup.ndob_model)
 

@@ -8,7 +8,9 @@ with ``t`` the scenario time of the tick (0 at ``rig/start_time``).
 Bilateral (``impedance``, docs/bilateral.md): the operator is also an impedance holding the
 handle, :class:`~teleop_ndob_ros.core.human.HumanArm` about the path the force alone gives
 the master (:func:`~teleop_ndob_ros.core.human.reference_path`, from the master's model and
-start under ``master.*``). On each ``master/joint_states`` sample (stamp ``t_k``) it
+start under ``master.*``), or with ``intended_path: circle`` about a circle of the hand
+(:class:`~teleop_ndob_ros.core.human.CirclePath`, ``circle.*``, the same model's forward
+kinematics). On each ``master/joint_states`` sample (stamp ``t_k``) it
 publishes ``human/felt_torque`` = ``τ_felt = -τ_h`` (N m, master joint order, tagged with
 ``t_k``), the impedance's reaction; the master applies ``τ_h`` over the next period. With no
 feedback the master stays on the path and ``τ_h`` is exactly zero.
@@ -24,10 +26,10 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import topics
 from ..core.errors import DivergenceError
-from ..core.human import HumanArm, reference_path
+from ..core.human import HumanArm, intended_path
 from ..core.linalg import join
 from ..params import HumanForceParams, MasterSimParams
-from ..scenario import build_profile, node_model
+from ..scenario import build_profile, intended_circle, node_model
 from .auth import NodeAuth
 from .base import RigNode, run_node
 from .convert import Float64ArrayWriter, JointStateReader, StampCheck
@@ -66,8 +68,9 @@ class HumanForceNode(RigNode):
         mp = declare_params(self, MasterSimParams, prefix='master.', section='master_sim')
         model = node_model('master_sim', mp, self.common)
         # the intended path over the whole run (a realtime tick past its end holds the last)
-        path = reference_path(model, np.array(mp.q0_rad), np.array(mp.qd0_rad_s),
-                              self.profile, self.grid, substeps=mp.substeps)
+        path = intended_path(model, np.array(mp.q0_rad), np.array(mp.qd0_rad_s), self.profile,
+                             self.grid, substeps=mp.substeps,
+                             circle=intended_circle(self.params))
         self.hand = HumanArm(model, self.params.hand, path)
         n = model.n
         self.auth = NodeAuth(self)

@@ -2,8 +2,8 @@
 lockstep graph with force feedback equals the offline loop (``simulate_discrete``, the same
 core objects) with and without TDPA and with a feedback delay; with ``K_f = 0`` the graph
 records what the unilateral graph records, bit for bit; the bag carries the felt torque and
-the feedback channel's energy, and ``metrics`` reports transparency from it; a bad ``K_f``
-set live is refused, named and counted."""
+the feedback channel's energy, and ``metrics`` reports transparency and the perceived
+impedance from it; a bad ``K_f`` set live is refused, named and counted."""
 
 from __future__ import annotations
 
@@ -128,6 +128,36 @@ def test_feedback_over_the_seeded_link_graph_equals_offline(tmp_path: Path, tdpa
     _check_against_offline(tmp_path / 'bag', off)
 
 
+def test_the_intended_circle_on_a_urdf_arm_graph_equals_offline(tmp_path: Path) -> None:
+    """``human_force.intended_path: circle`` on the UR5 (ur5_payload): the node's operator
+    pulls the leader's hand onto the circle from the parameters, as ``simulate`` does."""
+    pytest.importorskip('pinocchio')
+    over: dict[str, Any] = {
+        'common': {'duration_s': DURATION_S, 't_from_s': DURATION_S / 2,
+                   'timing': 'lockstep'},
+        'master_sim': {'feedback.enabled': True, 'feedback.gain': 0.05},
+        'human_force': {'intended_path': 'circle', 'circle.radius_m': 0.05,
+                        'circle.period_s': 4.0}}
+    rig = rig_for('ur5_payload', **over)
+    off = simulate_discrete(loop_setup(rig))
+    # the circle, not the master's own path, is what the operator meant: it felt the pull
+    model = simulate_discrete(loop_setup(rig_for('ur5_payload', **{
+        **over, 'human_force': {'intended_path': 'model'}})))
+    assert np.max(np.abs(off.q_m - model.q_m)) > 1e-4
+    assert np.max(np.abs(off.extras['tau_felt'])) > 0.1
+    _run(rig, tmp_path / 'bag', single=True)
+    n = len(off.t)
+    with BagReader(tmp_path / 'bag') as r:
+        assert not r.incomplete
+        for topic, want in (('master/joint_states', off.q_m), ('slave/joint_states', off.q)):
+            got = r.joint_states(topic).position
+            assert got.shape == (n, 6), topic
+            np.testing.assert_allclose(got, want, rtol=0, atol=TOL, err_msg=topic)
+        for topic, key in ((topics.FEEDBACK_TORQUE, 'tau_fb'), (topics.HUMAN_FELT, 'tau_felt')):
+            np.testing.assert_allclose(r.float64_arrays(topic.name).data, off.extras[key],
+                                       rtol=0, atol=TOL, err_msg=topic.name)
+
+
 def _payloads(bag: Path) -> dict[str, list[bytes]]:
     return tagless_payloads(bag, DATA_TOPICS)
 
@@ -168,6 +198,19 @@ def test_the_bag_carries_the_energy_topics_and_metrics_report_transparency(
     want = bilateral_metrics(off, feedback_gain=0.4, t_from_s=rig.common.t_from_s)
     for key in ('felt_rms_Nm', 'felt_rms_error_Nm', 'felt_disturbance_correlation'):
         np.testing.assert_allclose(tr[key], want['transparency'][key], rtol=1e-9)
+    # the impedance the operator perceives, fitted to the bag's felt torque on the master's
+    # samples, and the one the slave side renders: simulate's figures
+    imp = m['impedance']
+    assert set(imp) == set(want['impedance']) == {'perceived', 'rendered'}
+    for kind in ('perceived', 'rendered'):
+        got, ref = imp[kind], want['impedance'][kind]
+        assert got is not None and ref is not None, kind
+        assert set(got) == set(ref), kind
+        for key in ref:
+            np.testing.assert_allclose(np.array(got[key], dtype=float),
+                                       np.array(ref[key], dtype=float), rtol=0, atol=TOL,
+                                       err_msg=f'{kind}.{key}')
+    assert np.max(np.abs(imp['perceived']['stiffness_Nm_per_rad'])) > 0.0  # it felt a load
 
 
 def test_a_bad_live_feedback_gain_is_refused_named_and_counted(ros_context: Any, executor: Any,

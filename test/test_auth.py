@@ -251,6 +251,13 @@ def test_a_bad_key_file_is_a_parameter_error(ros_context, executor, tmp_path, ke
 
 
 # -- the graph -------------------------------------------------------------------------------
+#: the rig's nodes each outsider topic is aimed at (the recorder matching first is not enough)
+_OUTSIDER_TARGETS = {topics.SLAVE_COMMAND.name: {'slave_sim'},
+                     topics.MASTER_STATE.name: {'ttc'},
+                     topics.DISTURBANCE_ESTIMATE.name: {'ttc'},
+                     topics.SLAVE_STATE.name: {'ttc', 'ndob'}}
+
+
 class _Outsider:
     """An outsider on the run's domain (like issue 16's probe attacker.py): every poll it
     sends a NaN command, a valid torque [777, -777], and a master state and an estimate
@@ -268,9 +275,18 @@ class _Outsider:
             self.node.pub(t)
         self.sent = 0
 
+    def _matched(self) -> bool:
+        for name, want in _OUTSIDER_TARGETS.items():
+            got = {i.node_name for i in self.node.get_subscriptions_info_by_topic(name)}
+            if not want <= got:
+                return False
+        return True
+
     def poll(self, coord: Any) -> None:
-        if any(p.get_subscription_count() == 0 for p in self.node.pubs.values()):
-            return  # not matched yet
+        if not self.sent:
+            # Lockstep waits for this poll: the run's length in steps does not depend on
+            # when discovery matches the outsider to its targets on this machine.
+            wait_for(self._matched, 60.0, what="the outsider matched to the rig's nodes")
         stamp = coord.start_ns + max(coord.k, 0) * coord.period_ns
         self.node.array(topics.SLAVE_COMMAND, [float('nan'), 1.0])
         self.node.array(topics.SLAVE_COMMAND, [777.0, -777.0])

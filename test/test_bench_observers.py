@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import math
 
-from teleop_ndob_ros.bench.harness import BENCH_KEYS, markdown, paper_loop_setup
+from teleop_ndob_ros.bench.harness import BENCH_KEYS, paper_loop_setup
 from teleop_ndob_ros.bench.observers import VARIANTS, measure_observers
+from teleop_ndob_ros.bench.report import markdown
 
 
 def test_observer_bench_reports_every_variant_beside_the_loop_step() -> None:

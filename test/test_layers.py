@@ -55,10 +55,7 @@ ALLOWED_CIRCLES: set[frozenset[str]] = set()
 MAX_LINES = 400
 #: The sentence a long module's docstring contains.
 MARKER = f'Longer than {MAX_LINES} lines because'
-ALLOWED_LONG: set[str] = {
-    # Modules other branches still change (#9 URDF arms, #10 bench): emptied at their merge.
-    'bench/harness.py',
-}
+ALLOWED_LONG: set[str] = set()
 
 
 def _modules() -> dict[str, Path]:

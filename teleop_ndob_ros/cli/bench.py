@@ -22,7 +22,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from ..bench.harness import markdown, run_bench, write_outputs
+    from ..bench.harness import run_bench
+    from ..bench.report import markdown, write_outputs
 
     result = run_bench(quick=args.quick, progress=lambda m: eprint(f'bench: {m}'))
     js, md = write_outputs(result, args.out)

@@ -108,7 +108,11 @@ def test_realtime_link_never_delivers_early(tmp_path: Path) -> None:
     assert run.steps > 0, run.error
     with BagReader(bag) as r:
         linked = r.joint_states(topics.LINK_MASTER_STATE.name)
-    assert linked.stamp_ns.size > 20
+        sent = r.joint_states(topics.MASTER_STATE.name)
+    # How many samples cross in 2 s of wall time depends on the machine's speed; that some
+    # do, and only ones the master sent, does not.
+    assert linked.stamp_ns.size > 0
+    assert np.isin(linked.stamp_ns, sent.stamp_ns).all()
     assert np.all(np.diff(linked.stamp_ns) > 0)
     assert np.all(linked.t_ns - linked.stamp_ns >= 30_000_000)
     link = bag_metrics(bag, allow_incomplete=True)['link']

@@ -1,23 +1,26 @@
 """The demo: the paper's scenario with and without the observer, a comparison table and the
 paper's Figures 4-7.
 
-The case with the NDOB runs through the ROS graph in lockstep (by default in the fastest
-layout, ``single``: every node a separate rclpy node in one process) and is checked against
-the offline simulator step for step. The case without the NDOB comes from the offline
-simulator (recorded as a bag the same way): the check above shows that the graph and the
-simulator are the same run. ``--graph-both`` runs both cases through the graph. Both bags
-and the figures go under ``runs/``.
+Both cases run in the offline simulator for the scenario's whole length (60 s at 1 kHz),
+recorded as bags the same way the graph records them; the table and the figures come from
+those bags. The ROS graph runs the case with the NDOB in lockstep (by default in the fastest
+layout, ``single``: every node a separate rclpy node in one process) for the first
+``--graph-seconds`` of the same run (default 10 s, 10,001 samples: the start-up transient
+of the paper's Figures 4-7), recorded into its own bag, and is checked against the offline
+run sample for sample over that window: the offline simulator is causal (a run's first
+10 s do not depend on its length), so equal samples there mean the table's column is what
+the graph gives. ``--graph-seconds 60`` (or more) puts the whole case through the graph;
+``--graph-both`` puts the case without the NDOB through it too.
 
 The graph takes one core (one process, one GIL); what does not need the graph runs beside
-it, on the other core, in one worker process: the offline runs (the check's reference and
-the case without the NDOB, its bag and metrics), then, once the graph's bag is closed, the
-figures (matplotlib already imported there), while this process computes the graph run's
-metrics and the check. At the end the demo times a Python loop and projects its own time
-onto the issue's slow reference machine (a 10 M-iteration loop in 1.7-1.9 s) by the loop's
-wall time, and says when the machine is too busy for that to be more than rough.
+it, on the other core, in one worker process: the offline runs, their bags and metrics, and
+the figures (all from the offline bags, so nothing waits for the graph). At the end the
+demo times a Python loop and projects its own time onto the issue's slow reference machine
+(a 10 M-iteration loop in 1.7-1.9 s) by the loop's wall time, and says when the machine is
+too busy for that to be more than rough.
 
 Run it through ``./scripts/demo`` (which bootstraps .venv). Options pass through, e.g.
-``./scripts/demo --duration 20 --layout per-node --graph-both``.
+``./scripts/demo --graph-seconds 60 --layout per-node --graph-both``.
 """
 
 from __future__ import annotations
@@ -60,10 +63,12 @@ def _case_rig(scenario: str, common: dict[str, Any], use: bool) -> Any:
 
 
 def _offline_work(scenario: str, common: dict[str, Any], cases: list[tuple[bool, str, str]],
-                  argv: list[str]) -> dict[str, Any]:
-    """The worker's first job: per case ``(use_observer, 'graph'|'offline', bag)``, the
-    offline run; for a graph case its arrays for the check (``bag.offline.npz``), for an
-    offline case its bag and metrics. Then matplotlib is imported for the figures."""
+                  checks: dict[bool, str], argv: list[str], figures_dir: str
+                  ) -> dict[str, Any]:
+    """The worker: per case ``(use_observer, 'graph'|'offline', bag)`` the offline run of
+    the whole scenario; an offline case is recorded as ``bag`` with its metrics; where
+    ``checks`` names the case, its arrays are saved there for the graph's check. Then, when
+    both cases are offline bags, Figures 4-7 from them."""
     import numpy as np
 
     from teleop_ndob_ros.analysis.metrics import bag_metrics
@@ -71,27 +76,31 @@ def _offline_work(scenario: str, common: dict[str, Any], cases: list[tuple[bool,
     from teleop_ndob_ros.core.simulation import simulate_discrete
     from teleop_ndob_ros.scenario import loop_setup
 
-    out: dict[str, Any] = {'metrics': {}, 'seconds': {}}
+    out: dict[str, Any] = {'metrics': {}, 'seconds': {}, 'paths': []}
     for use, how, bag in cases:
         t0 = time.perf_counter()
         rig = _case_rig(scenario, common, use)
         res = simulate_discrete(loop_setup(rig))
-        if how == 'graph':
-            np.savez(f'{bag}.offline.npz', q=res.q, q_m=res.q_m)
-        else:
+        if use in checks:
+            np.savez(checks[use], q=res.q, q_m=res.q_m)
+        if how == 'offline':
             record_result(res, rig, bag, scenario=scenario, overwrite=True, argv=argv)
             out['metrics'][bag] = dict(bag_metrics(bag))
             out['steps'] = len(res.t) - 1
         out['seconds'][bag] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    import matplotlib.figure  # noqa: F401  (warm for _figures_work)
+    if all(how == 'offline' for _u, how, _b in cases):
+        out['paths'], out['seconds']['figures'], _cpu = _figures_work(
+            [b for _u, _h, b in cases], figures_dir)
+    else:  # a case's bag is the graph's: drawn once it is closed
+        t0 = time.perf_counter()
+        import matplotlib.figure  # noqa: F401  (warm for _figures_work)
 
-    out['seconds']['matplotlib import'] = time.perf_counter() - t0
+        out['seconds']['matplotlib import'] = time.perf_counter() - t0
     return out
 
 
 def _figures_work(bags: list[str], out_dir: str) -> tuple[list[str], float, float]:
-    """The worker's second job: Figures 4-7 of both bags; (paths, seconds, CPU seconds)."""
+    """Figures 4-7 of both bags; (paths, seconds, CPU seconds)."""
     from teleop_ndob_ros.analysis.plots import plot_bags
 
     t0, c0 = time.perf_counter(), time.process_time()
@@ -107,7 +116,7 @@ def _graph_case(rig: Any, args: argparse.Namespace, bag: Path, label: str
     from teleop_ndob_ros.graph.runner import run_graph
 
     eprint(f'demo: {args.scenario} through the graph in lockstep (layout {args.layout}), '
-           f'{label} -> {bag}')
+           f'{label}, {rig.common.duration_s:g} s -> {bag}')
     res = run_graph(rig, scenario=args.scenario, layout=args.layout,
                     record_dir=bag, overwrite=True, argv=sys.argv, analyse=analyse_run)
     if not res.ok or res.metrics is None:
@@ -118,20 +127,24 @@ def _graph_case(rig: Any, args: argparse.Namespace, bag: Path, label: str
     return dict(res.metrics), float(res.steps_per_s)
 
 
-def _check(bag: Path) -> float:
-    """max |q_graph - q_offline| over both arms, rad (the offline arrays from the worker)."""
+def _check(bag: Path, reference: str) -> tuple[float, int]:
+    """(max |q_graph - q_offline| over both arms in rad, samples compared): the graph's
+    samples against the offline run's first ones (``reference``, from the worker)."""
     import numpy as np
 
     from teleop_ndob_ros.bag.reader import read_joint_states
 
-    ref = np.load(f'{bag}.offline.npz')
+    ref = np.load(reference)
     try:
-        return max(float(np.max(np.abs(read_joint_states(bag, topic).position - ref[key])))
-                   for topic, key in (('slave/joint_states', 'q'),
-                                      ('master/joint_states', 'q_m')))
+        worst, n = 0.0, 0
+        for topic, key in (('slave/joint_states', 'q'), ('master/joint_states', 'q_m')):
+            got = read_joint_states(bag, topic).position
+            n = len(got)
+            worst = max(worst, float(np.max(np.abs(got - ref[key][:n]))))
+        return worst, n
     finally:
         ref.close()
-        Path(f'{bag}.offline.npz').unlink(missing_ok=True)
+        Path(reference).unlink(missing_ok=True)
 
 
 def main() -> int:
@@ -141,6 +154,9 @@ def main() -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--scenario', default='paper')
     ap.add_argument('--duration', type=float, help='run length (s); default: the scenario')
+    ap.add_argument('--graph-seconds', type=float, default=10.0,
+                    help='how much of the case with the NDOB runs through the graph (s, '
+                         'default 10); the length of the scenario or more: all of it')
     ap.add_argument('--layout', choices=LAYOUTS, default='single',
                     help='process layout of the graph runs (default single: the fastest)')
     ap.add_argument('--single-process', action='store_const', const='single', dest='layout',
@@ -149,6 +165,8 @@ def main() -> int:
                     help='run the case without the NDOB through the graph too')
     ap.add_argument('--out', default=str(ROOT / 'runs'), help='where bags and figures go')
     args = ap.parse_args()
+    if not args.graph_seconds > 0:
+        ap.error(f'--graph-seconds {args.graph_seconds:g}: expected more than 0 s')
     t_start = time.perf_counter()
     loop_before = loop_seconds()
 
@@ -157,64 +175,81 @@ def main() -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    common: dict[str, Any] = {'duration_s': args.duration} if args.duration else {}
-    if args.duration:
-        base = load_rig(None, args.scenario)
-        if base.common.t_from_s >= args.duration:
-            common['t_from_s'] = args.duration / 2
-    cases = [(use, 'graph' if use or args.graph_both else 'offline',
-              str(out / f'{args.scenario}_{"ndob" if use else "no_ndob"}'))
-             for use in (True, False)]
+    base = load_rig(None, args.scenario)
+    duration = args.duration or base.common.duration_s
+    common: dict[str, Any] = {'duration_s': duration}
+    if base.common.t_from_s >= duration:
+        common['t_from_s'] = duration / 2
+    whole = args.graph_seconds >= duration  # the graph runs the case itself
+    window = min(args.graph_seconds, duration)
+    graph_common = dict(common, duration_s=window,
+                        t_from_s=min(common.get('t_from_s', base.common.t_from_s), window / 2))
+    name = f'{args.scenario}_{{}}'
+    cases = [(use, 'graph' if whole and (use or args.graph_both) else 'offline',
+              str(out / name.format('ndob' if use else 'no_ndob'))) for use in (True, False)]
+    graphs = [(use, str(out / name.format(('ndob' if use else 'no_ndob')
+                                          + ('' if whole else '_graph'))))
+              for use in (True, False) if use or args.graph_both]
+    checks = {use: f'{bag}.offline.npz' for use, bag in graphs}
     for use, how, bag in cases:
         if how == 'offline':
             eprint(f'demo: {args.scenario} {"with" if use else "without"} NDOB in the offline '
-                   f'simulator -> {bag}, beside the graph in a worker process '
-                   '(--graph-both: through the graph too)')
+                   f'simulator, {duration:g} s -> {bag}, in a worker process beside the graph')
     # spawn: the worker starts clean (no rclpy state copied from this process)
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context('spawn'))
     try:
-        offline: Future[dict[str, Any]] = pool.submit(_offline_work, args.scenario, common,
-                                                      cases, list(sys.argv))
-        rows: list[dict[str, Any]] = []
+        offline: Future[dict[str, Any]] = pool.submit(
+            _offline_work, args.scenario, common, cases, checks, list(sys.argv),
+            str(out / 'figures'))
+        rows = {use: {'label': 'with NDOB' if use else 'without NDOB'} for use in (True, False)}
         did: list[str] = []
         graph_rates: list[float] = []
         t_graph = 0.0
-        for use, how, bag in cases:
-            label = 'with NDOB' if use else 'without NDOB'
-            if how != 'graph':
-                rows.append({'label': label})
-                continue
+        for use, bag in graphs:
+            label = rows[use]['label']
             t0 = time.perf_counter()
-            got = _graph_case(_case_rig(args.scenario, common, use), args, Path(bag), label)
+            got = _graph_case(_case_rig(args.scenario, graph_common if not whole else common,
+                                        use), args, Path(bag), label)
             if got is None:
                 return 1
             t_graph += time.perf_counter() - t0
             m, rate = got
             graph_rates.append(rate)
-            rows.append(dict(m, label=label))
-            did.append(f'{label}: the graph, lockstep, layout {args.layout} '
+            if whole:
+                rows[use].update(m)
+            did.append(f'{label}: the graph, lockstep, layout {args.layout}, {window:g} s '
                        f'({time.perf_counter() - t0:.0f} s)')
         t0 = time.perf_counter()
         off = offline.result()
         wait_s = time.perf_counter() - t0
-        figures: Future[tuple[list[str], float, float]] = pool.submit(
-            _figures_work, [b for _u, _h, b in cases], str(out / 'figures'))
-        for (_use, how, bag), row in zip(cases, rows):
-            if how == 'graph':
-                dq = _check(Path(bag))
-                eprint(f'demo: graph vs offline simulator ({row["label"]}): max |dq| = '
-                       f'{dq:.1e} rad on both arms')
-            else:
-                row.update(off['metrics'][bag])
-                did.append(f'{row["label"]}: the offline simulator, {off["steps"]} steps '
-                           f'({off["seconds"][bag]:.0f} s in the worker)')
-        paths, fig_s, _fig_cpu = figures.result()
+        paths, fig_s = off['paths'], off['seconds'].get('figures', 0.0)
+        if not paths:  # a bag is the graph's: the figures now
+            paths, fig_s, _cpu = pool.submit(
+                _figures_work, [b for _u, _h, b in cases], str(out / 'figures')).result()
+        for use, bag in graphs:
+            dq, n = _check(Path(bag), checks[use])
+            eprint(f'demo: graph vs offline simulator ({rows[use]["label"]}): max |dq| = '
+                   f'{dq:.1e} rad on both arms over the first {n:,} samples')
+            if dq != 0.0:
+                eprint('demo: the graph and the offline simulator differ')
+                return 1
+        for use, how, bag in cases:
+            if how == 'offline':
+                rows[use].update(off['metrics'][bag])
+                did.append(f'{rows[use]["label"]}: the offline simulator, {off["steps"]} '
+                           f'steps ({off["seconds"][bag]:.0f} s in the worker)')
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-    print(format_metrics_table(rows))
-    ratio = [b / a for a, b in zip(rows[0]['tracking_rms_rad'], rows[1]['tracking_rms_rad'])]
+    table = [rows[True], rows[False]]
+    print(format_metrics_table(table))
+    ratio = [b / a for a, b in zip(table[0]['tracking_rms_rad'], table[1]['tracking_rms_rad'])]
     print('the observer cuts RMS tracking error by ' + ', '.join(f'{r:.0f}x' for r in ratio)
           + ' (joint 1, joint 2)')
+    if not whole:
+        which = 'both cases' if len(graphs) > 1 else 'the case with the NDOB'
+        print(f'the graph ran the first {window:g} s of {which} '
+              f'({", ".join(b for _u, b in graphs)}) and equals the offline run there '
+              f'sample for sample; --graph-seconds {duration:g} runs all of it')
     print(f'bags: {", ".join(b for _u, _h, b in cases)}')
     print(f'figures: {", ".join(paths)} ({fig_s:.1f} s in the worker)')
     total = time.perf_counter() - t_start

@@ -12,6 +12,9 @@
   bound on ``‖M‖`` alone does not bound ``‖M⁻¹‖``).
 
 Both bounds are on Euclidean norms of the error vectors.
+
+scipy's modules are imported in the functions that use them: importing them costs about 1 s
+(``scipy.integrate`` alone about 0.5 s), and every node process imports the core.
 """
 
 from __future__ import annotations
@@ -20,9 +23,6 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.integrate import simpson
-from scipy.linalg import expm, solve_continuous_lyapunov
-from scipy.optimize import minimize_scalar
 
 from .ndob import validate_observer_gain
 from .ttc import error_system_matrix, validate_tracking_gains
@@ -39,6 +39,8 @@ def _expm_neg_grid(L: FloatArray, t: FloatArray) -> FloatArray:
         Vinv = np.linalg.inv(V)
         E = np.exp(-lam[None, :] * t[:, None])  # (T, n)
         return np.asarray(((V[None, :, :] * E[:, None, :]) @ Vinv).real)  # V diag(E) V⁻¹
+    from scipy.linalg import expm
+
     return np.stack([expm(-L * ti) for ti in t])
 
 
@@ -54,6 +56,8 @@ def observer_c(L: object, *, points: int = 100001) -> float:
     sigma = float(np.min(np.linalg.eigvals(Lm).real))
     t = np.linspace(0.0, 40.0 / sigma, points)
     norms = spectral_norms(_expm_neg_grid(Lm, t))
+    from scipy.integrate import simpson
+
     return float(simpson(norms, x=t))
 
 
@@ -73,6 +77,8 @@ def spectral_norms(M: FloatArray) -> FloatArray:
 def lyapunov_p(A: FloatArray, eps: float) -> FloatArray:
     """``P`` solving ``(A + ε/2 I)ᵀ P + P (A + ε/2 I) = -I``: a certificate of (25)."""
     As = A + 0.5 * eps * np.eye(A.shape[0])
+    from scipy.linalg import solve_continuous_lyapunov
+
     P = solve_continuous_lyapunov(As.T, -np.eye(A.shape[0]))
     return 0.5 * (P + P.T)
 
@@ -122,6 +128,8 @@ def iss_bounds(L: object, p1: object, p2: object, *, mu: float, sup_d_dot: float
     c = observer_c(Lm)
     A = error_system_matrix(P1, P2)
     margin = float(-np.max(np.linalg.eigvals(A).real))
+    from scipy.optimize import minimize_scalar
+
     res = minimize_scalar(lambda e: _gain_for(A, e, BETA)[0],
                           bounds=(1e-6 * 2 * margin, (1 - 1e-6) * 2 * margin),
                           method='bounded', options={'xatol': 1e-10 * margin})

@@ -33,7 +33,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from .errors import CoreError
 from .linalg import Mat, Vec, add_c, array_form, join, matvec_c, split, split_mat, sub_c
@@ -69,6 +68,8 @@ def discretize(L: FloatArray, h_s: float) -> tuple[FloatArray, FloatArray]:
     block = np.zeros(L.shape[:-2] + (2 * n, 2 * n))
     block[..., :n, :n] = -L * h_s
     block[..., :n, n:] = np.eye(n) * h_s
+    from scipy.linalg import expm  # 0.5 s to import: only where L is discretised this way
+
     E = expm(block)
     return E[..., :n, :n], E[..., :n, n:]
 

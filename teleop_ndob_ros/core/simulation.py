@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from .bilateral import BilateralMaster, FeedbackSetup
 from .errors import DivergenceError, OutOfRangeError
@@ -366,6 +365,8 @@ def simulate_continuous(setup: LoopSetup, *, rtol: float = 1e-10,
     qd0 = np.asarray(setup.qd0_slave, dtype=float)
     delta0 = -observer.p(q0, qd0)  # d̂(0) = 0, as in the discrete run
     x0 = np.concatenate((setup.q0_master, setup.qd0_master, q0, qd0, delta0))
+    from scipy.integrate import solve_ivp  # 0.5 s to import: only for this reference
+
     sol = solve_ivp(rhs, (0.0, float(t_eval[-1])), x0, method='DOP853', t_eval=t_eval,
                     rtol=rtol, atol=atol)
     if not sol.success:

@@ -8,13 +8,19 @@ while k+1 <= N. State 0 waits until ``slave/joint_states`` is matched with its
 :data:`SUBSCRIBERS` (ndob, ttc, master_sim for its start, the recorder): a volatile sample
 published before a subscriber matched is lost to it, and lockstep would wait for it forever.
 Run as ``python test/_standin_driver.py PARAMS_FILE`` with ``ROS_DOMAIN_ID``
-set; on SIGINT it prints ``commands <n>`` on stdout and exits 0.
+set; on SIGINT it prints ``commands <n>`` on stdout and exits 0. :func:`standin_driver` runs
+it so for the length of a ``with`` block.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import struct
+import subprocess
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +34,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from teleop_ndob_ros import topics
+from teleop_ndob_ros.config import write_params_file
 from teleop_ndob_ros.nodes.qos import pub_qos, sub_qos
+from teleop_ndob_ros.params import RigParams
 
 #: subscribers of slave/joint_states in the rig: ndob, ttc, master_sim, the recorder
 SUBSCRIBERS = 4
@@ -110,6 +118,26 @@ def main(argv: list[str]) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+@contextmanager
+def standin_driver(rig: RigParams, tmp_path: Path, domain_id: int,
+                   timeout_s: float = 60.0) -> Iterator[dict[str, Any]]:
+    """This driver in its own process on ``domain_id`` (``rig``'s params file in
+    ``tmp_path``) for the block; on leaving it gets SIGINT, and the yielded dict gets
+    ``stdout`` and ``returncode``."""
+    params = write_params_file(rig, tmp_path / 'params.yaml')
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id),
+           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
+    driver = subprocess.Popen([sys.executable, __file__, str(params)], env=env,
+                              stdout=subprocess.PIPE, text=True)
+    out: dict[str, Any] = {}
+    try:
+        yield out
+    finally:
+        driver.send_signal(signal.SIGINT)
+        out['stdout'], _ = driver.communicate(timeout=timeout_s)
+        out['returncode'] = driver.returncode
 
 
 if __name__ == '__main__':

@@ -4,10 +4,6 @@ driver that is not slave_sim."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -15,11 +11,12 @@ from typing import Any
 import numpy as np
 import pytest
 from _bag_helpers import tagless_payloads
+from _standin_driver import standin_driver
 
 from teleop_ndob_ros import topics
 from teleop_ndob_ros.analysis.run_metrics import analyse_run
 from teleop_ndob_ros.bag import BagReader
-from teleop_ndob_ros.config import load_rig, write_params_file
+from teleop_ndob_ros.config import load_rig
 from teleop_ndob_ros.core.simulation import SimResult, simulate_discrete
 from teleop_ndob_ros.domains import leased_domain
 from teleop_ndob_ros.graph.result import RunResult
@@ -117,18 +114,10 @@ def test_single_threaded_executor_gives_the_same_run(offline: SimResult, tmp_pat
 
 def test_external_slave_standin_driver(tmp_path: Path, domain_id: int) -> None:
     rig = _rig(duration_s=0.5, t_from_s=0.2)
-    params = write_params_file(rig, tmp_path / 'params.yaml')
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id),
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
-    driver = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
-        '_standin_driver.py')), str(params)], env=env, stdout=subprocess.PIPE, text=True)
-    try:
-        bag = tmp_path / 'ext'
+    bag = tmp_path / 'ext'
+    with standin_driver(rig, tmp_path, domain_id) as driver:
         res = run_graph(rig, slave='external', domain_id=domain_id, record_dir=bag,
                         quiet=True, analyse=analyse_run)
-    finally:
-        driver.send_signal(signal.SIGINT)
-        out, _ = driver.communicate(timeout=60)
     assert res.ok, res.error
     assert 'slave_sim' not in res.node_exit_codes
     # A real slave has no ground truth: the run is scored, the estimation error unknown.
@@ -136,8 +125,8 @@ def test_external_slave_standin_driver(tmp_path: Path, domain_id: int) -> None:
     assert res.metrics['estimation_norm_max'] is None and res.metrics['samples'] > 0
     n = round(0.5 * rig.common.rate_hz) + 1
     assert res.steps == n
-    assert driver.returncode == 0
-    assert f'commands {n}' in out
+    assert driver['returncode'] == 0
+    assert f'commands {n}' in driver['stdout']
     with BagReader(bag) as r:
         s = r.joint_states('slave/joint_states')
         assert s.names == ('joint2', 'joint1')

@@ -5,15 +5,12 @@ joints: the joint names, message lengths and gains come from the robot."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from _standin_driver import standin_driver
 
 from teleop_ndob_ros import topics
 from teleop_ndob_ros.bag import BagReader
@@ -84,24 +81,16 @@ def test_external_six_joint_driver_in_reversed_joint_order(tmp_path: Path,
                                                            domain_id: int) -> None:
     rig = _rig(duration_s=0.3)
     assert rig.common.joints == UR5_JOINTS
-    params = write_params_file(rig, tmp_path / 'params.yaml')
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id),
-           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
-    driver = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
-        '_standin_driver.py')), str(params)], env=env, stdout=subprocess.PIPE, text=True)
-    try:
-        bag = tmp_path / 'ext'
+    bag = tmp_path / 'ext'
+    with standin_driver(rig, tmp_path, domain_id) as driver:
         res = run_graph(rig, slave='external', domain_id=domain_id, record_dir=bag,
                         quiet=True)
-    finally:
-        driver.send_signal(signal.SIGINT)
-        out, _ = driver.communicate(timeout=10)
     assert res.ok, res.error
     assert 'slave_sim' not in res.node_exit_codes
     n = round(0.3 * rig.common.rate_hz) + 1
     assert res.steps == n
-    assert driver.returncode == 0
-    assert f'commands {n}' in out
+    assert driver['returncode'] == 0
+    assert f'commands {n}' in driver['stdout']
     with BagReader(bag) as r:
         s = r.joint_states('slave/joint_states')
         assert s.names == UR5_JOINTS[::-1]

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from .. import topics as tp
+from ..bag.bulk import sampled_block
 from ..bag.codec import CdrTemplate, MessageFactory
 from ..bag.qos import QosProfileSpec
 from ..bag.writer import CLOCK_KEY, BagWriter
@@ -88,6 +89,13 @@ def sample_messages(res: SimResult, rig: RigParams, *, fast: bool = True
     :param fast: serialize with :class:`CdrTemplate` (default) or message by message with
         :class:`MessageFactory` (the reference the fast path is tested against).
     """
+    return [(topic, _as_bytes(rows)) for topic, rows in sample_payloads(res, rig, fast=fast)]
+
+
+def sample_payloads(res: SimResult, rig: RigParams, *, fast: bool = True
+                    ) -> list[tuple[tp.Topic, np.ndarray | list[bytes]]]:
+    """:func:`sample_messages` with each topic's messages as one ``(N, L)`` uint8 array
+    (row ``k`` the CDR bytes of sample ``k``) when ``fast``, else a list of bytes."""
     c = rig.common
     n = len(res.t)
     stamps = np.asarray(sample_stamp_ns(rig, np.arange(n)), dtype=np.int64)
@@ -129,12 +137,13 @@ def sample_messages(res: SimResult, rig: RigParams, *, fast: bool = True
         (tp.DISTURBANCE_ESTIMATE, js(slave_names, effort_only), True, [res.d_hat]),
         (tp.SLAVE_COMMAND, fa, False, [res.tau]),
     ]
-    out: list[tuple[tp.Topic, list[bytes]]] = []
+    out: list[tuple[tp.Topic, np.ndarray | list[bytes]]] = []
     for topic, build, stamped, arrays in spec:
+        rows: np.ndarray | list[bytes]
         if fast:
             tmpl = CdrTemplate(build, [a.shape[1] for a in arrays], stamp=stamped)
-            rows = tmpl.rows(stamps if stamped else None, arrays) if arrays else \
-                tmpl.rows(stamps, [np.zeros((n, 0))])
+            rows = tmpl.buffer(stamps if stamped else None, arrays) if arrays else \
+                tmpl.buffer(stamps, [np.zeros((n, 0))])
         else:
             rows = [build(int(stamps[k]), [a[k] for a in arrays]) for k in range(n)]
         out.append((topic, rows))
@@ -143,22 +152,30 @@ def sample_messages(res: SimResult, rig: RigParams, *, fast: bool = True
 
 def record_result(res: SimResult, rig: RigParams, out_dir: str | os.PathLike[str], *,
                   scenario: str, overwrite: bool = False,
-                  argv: Sequence[str] | None = None) -> Path:
+                  argv: Sequence[str] | None = None, bulk: bool = True) -> Path:
     """Write ``res`` (run with ``rig``) as a rosbag2 MCAP bag directory ``out_dir``.
+
+    Every topic's messages have one CDR layout (one size) for all samples, so the whole run
+    goes to :meth:`BagWriter.write_records` as one block of Message records built with numpy
+    (:func:`teleop_ndob_ros.bag.bulk.sampled_block`): the same file as writing message by
+    message, 9-13x less CPU (docs/bags.md, "Offline bags in bulk"). Payloads whose sizes
+    differ from sample to sample are written message by message.
 
     :param res: an offline result, one row per sample ``k = 0 … N``.
     :param rig: the resolved parameters the run used (stored in the run record).
     :param scenario: the scenario name, stored and shown by ``metrics``.
     :param overwrite: replace an existing bag directory.
     :param argv: the command line, stored in the run record.
+    :param bulk: write through the bulk path (default); ``False`` hands every message to
+        :meth:`BagWriter.write` (the reference the bulk path is tested against).
     :return: the bag directory.
     :raises BagExistsError: if ``out_dir`` exists and ``overwrite`` is false.
     :raises BagWriteError: if it cannot be written.
     """
     n_samples = len(res.t)
-    stamps = sample_stamp_ns(rig, np.arange(n_samples)).tolist()
+    stamps = np.asarray(sample_stamp_ns(rig, np.arange(n_samples)), dtype=np.int64)
     rate_steps = max(1, int(round(rig.common.rate_hz)))  # one diagnostics message per second
-    per_sample = sample_messages(res, rig)
+    per_sample = sample_payloads(res, rig)
     m = MessageFactory()
     with BagWriter(out_dir, overwrite=overwrite, custom_data={CLOCK_KEY: 'sim'}) as w:
         ids = {t.name: w.add_topic(_absolute(t.name), t.type_name, qos=qos_spec(t))
@@ -169,16 +186,52 @@ def record_result(res: SimResult, rig: RigParams, out_dir: str | os.PathLike[str
             mode=str(res.meta.get('mode', 'discrete')),
             delay_steps=int(res.meta.get('delay_steps', 0)),  # type: ignore[call-overload]
             source='teleop-ndob simulate --record'))
-        channels = [(ids[t.name], rows) for t, rows in per_sample]
         diag = ids[tp.DIAGNOSTICS.name]
-        write = w.write
-        for k in range(n_samples):
-            ns = stamps[k]
-            for cid, rows in channels:
-                write(cid, rows[k], ns, ns, sequence=k)
-            if k % rate_steps == 0:
-                write(diag, m.diagnostics(ns, k, float(res.t[k])), ns, ns, sequence=k)
+        diagnostics = [(k, diag, m.diagnostics(int(stamps[k]), k, float(res.t[k])))
+                       for k in range(0, n_samples, rate_steps)]
+        fixed = [(ids[t.name], fixed_rows(rows)) for t, rows in per_sample]
+        if bulk and all(rows is not None for _, rows in fixed):
+            w.write_records(sampled_block(
+                stamps, stamps, np.arange(n_samples),
+                [(cid, rows) for cid, rows in fixed if rows is not None], diagnostics))
+        else:
+            _write_per_message(w, stamps, [(ids[t.name], _as_bytes(rows))
+                                           for t, rows in per_sample], diagnostics)
     return Path(out_dir).absolute()
+
+
+def fixed_rows(rows: np.ndarray | list[bytes]) -> np.ndarray | None:
+    """``rows`` as one ``(N, L)`` uint8 array if every message has the same size ``L``,
+    else ``None``."""
+    if isinstance(rows, np.ndarray):
+        return rows if rows.ndim == 2 and rows.dtype == np.uint8 else None
+    sizes = {len(r) for r in rows}
+    if len(sizes) != 1:
+        return None
+    return np.frombuffer(b''.join(rows), dtype=np.uint8).reshape(len(rows), sizes.pop())
+
+
+def _as_bytes(rows: np.ndarray | list[bytes]) -> list[bytes]:
+    if isinstance(rows, list):
+        return rows
+    flat, length = rows.tobytes(), rows.shape[1]
+    return [flat[i * length:(i + 1) * length] for i in range(len(rows))]
+
+
+def _write_per_message(w: BagWriter, stamps: np.ndarray,
+                       channels: list[tuple[int, list[bytes]]],
+                       extras: list[tuple[int, int, bytes]]) -> None:
+    """Sample by sample: each channel's message, then the extras of that sample."""
+    ns_of = stamps.tolist()
+    by_sample: dict[int, list[tuple[int, bytes]]] = {}
+    for k, cid, data in extras:
+        by_sample.setdefault(k, []).append((cid, data))
+    write = w.write
+    for k, ns in enumerate(ns_of):
+        for cid, rows in channels:
+            write(cid, rows[k], ns, ns, sequence=k)
+        for cid, data in by_sample.get(k, ()):
+            write(cid, data, ns, ns, sequence=k)
 
 
 def _absolute(name: str) -> str:

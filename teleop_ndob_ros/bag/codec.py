@@ -682,8 +682,14 @@ class CdrTemplate:
 
     def rows(self, stamps_ns: I64Array | None, arrays: Sequence[F64Array]) -> list[bytes]:
         """One CDR message per row: ``stamps_ns`` (N,) int ns, ``arrays`` (N, size) each."""
+        buf = self.buffer(stamps_ns, arrays)
+        flat, length = buf.tobytes(), buf.shape[1]
+        return [flat[i * length:(i + 1) * length] for i in range(len(buf))]
+
+    def buffer(self, stamps_ns: I64Array | None, arrays: Sequence[F64Array]) -> U8Array:
+        """The messages of :meth:`rows` as one ``(N, len(template))`` uint8 array, row ``k``
+        the CDR bytes of message ``k`` (for writers that take fixed-size rows at once)."""
         n_rows = len(arrays[0]) if arrays else len(stamps_ns)  # type: ignore[arg-type]
-        length = len(self.template)
         buf = np.tile(np.frombuffer(self.template, dtype=np.uint8), (n_rows, 1))
         if self.stamp_offset is not None and stamps_ns is not None:
             st = np.asarray(stamps_ns, dtype=np.int64)
@@ -694,5 +700,4 @@ class CdrTemplate:
             if n:
                 vals = np.ascontiguousarray(np.asarray(a, dtype='<f8').reshape(n_rows, n))
                 buf[:, off:off + 8 * n] = vals.view(np.uint8).reshape(n_rows, 8 * n)
-        flat = buf.tobytes()
-        return [flat[i * length:(i + 1) * length] for i in range(n_rows)]
+        return buf

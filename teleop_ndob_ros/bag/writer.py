@@ -40,10 +40,12 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
 from mcap import __version__ as _mcap_version
 from mcap.writer import CompressionType, IndexType, Writer
 
 from .. import __version__ as _package_version
+from .bulk import RecordBlock, add_chunk, chunk_internals, chunk_spans
 from .errors import BagExistsError, BagWriteError
 from .metadata import BagMetadata, TopicMetadata
 from .msgdefs import MessageDefinition, get_message_definition, normalize_type_name
@@ -374,6 +376,46 @@ class BagWriter:
             if self._pending_bytes >= self._chunk_size or (
                     time.monotonic() - self._chunk_opened >= self._chunk_interval_s):
                 self._close_chunk()
+
+    def write_records(self, block: RecordBlock) -> None:
+        """Write many messages at once, as whole chunks (:mod:`.bulk`).
+
+        The chunk in progress is closed first; then the file holds what :meth:`write` of
+        each message in turn would give it, without the wall-clock closes of
+        ``chunk_interval_s``. A block not in log-time order, or an mcap Writer whose chunk
+        builder :func:`.bulk.chunk_internals` does not find, goes through :meth:`write`.
+
+        :raises BagWriteError: on an unknown channel id, a negative timestamp or a failed
+            write (e.g. disk full).
+        """
+        if not len(block):
+            return
+        ids, counts = np.unique(block.channel_id, return_counts=True)
+        unknown = sorted(set(ids.tolist()) - set(self._counts))
+        if unknown:
+            msg = f'bag {self.path}: unknown channel id(s) {unknown}'
+            raise BagWriteError(msg)
+        if int(block.log_time.min()) < 0 or int(block.publish_time.min()) < 0:
+            msg = f'bag {self.path}: negative timestamp in a block of {len(block)} messages'
+            raise BagWriteError(msg)
+        internals = chunk_internals(self._writer)
+        if internals is None or bool(np.any(np.diff(block.log_time) < 0)):
+            for i in range(len(block)):
+                self.write(int(block.channel_id[i]), block.data(i), int(block.log_time[i]),
+                           int(block.publish_time[i]), sequence=int(block.sequence[i]))
+            return
+        with self._lock:
+            self._check_open()
+            self._close_chunk()
+            for cid, n in zip(ids.tolist(), counts.tolist()):
+                self._counts[cid] += n
+            lo, hi = int(block.log_time[0]), int(block.log_time[-1])
+            self._min_ns = lo if self._min_ns is None else min(self._min_ns, lo)
+            self._max_ns = hi if self._max_ns is None else max(self._max_ns, hi)
+            for a, b in chunk_spans(block, self._chunk_size, open_bytes=internals[0].count):
+                self._guard(lambda a=a, b=b: add_chunk(self._writer, internals, block, a, b),
+                            'a chunk')
+            self._chunk_opened = time.monotonic()
 
     def _close_chunk(self) -> None:
         """Hand the open chunk's messages to mcap in log-time order and write the chunk."""

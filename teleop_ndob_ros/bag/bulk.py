@@ -56,8 +56,6 @@ I64Array = npt.NDArray[np.int64]
 #: A Message record up to its data (packed little-endian, 31 bytes).
 MESSAGE_HEADER = np.dtype([('opcode', 'u1'), ('length', '<u8'), ('channel_id', '<u2'),
                            ('sequence', '<u4'), ('log_time', '<u8'), ('publish_time', '<u8')])
-#: Bytes of a Message record's ``length`` that are not data (channel, sequence, 2 times).
-_MESSAGE_FIELDS = MESSAGE_HEADER.itemsize - 9
 _INDEX_HEADER = struct.Struct('<BQHI')
 
 
@@ -136,24 +134,22 @@ def sampled_block(log_time: I64Array, publish_time: I64Array, sequence: npt.Arra
     records = np.empty(n * frame + int(sizes.sum()), np.uint8)
     for at, rec in zip(extra_at.tolist(), extra_bytes):
         records[at:at + len(rec)] = np.frombuffer(rec, np.uint8)
-    head = np.zeros(n, MESSAGE_HEADER)
-    head['opcode'] = Opcode.MESSAGE
-    head['sequence'] = seq
-    head['log_time'] = log
-    head['publish_time'] = publish_time
-    cuts = [0, *sorted({k + 1 for k in extra_k.tolist() if k + 1 < n}), n]
-    for (cid, buf), a in zip(rows, cols[:-1].tolist()):
-        head['length'] = _MESSAGE_FIELDS + buf.shape[1]
-        head['channel_id'] = cid
-        head_bytes = head.view(np.uint8).reshape(n, -1)
-        d = a + MESSAGE_HEADER.itemsize
-        for k0, k1 in pairwise(cuts):  # runs of frames with no extra between
-            at = int(frame_at[k0])
-            run = records[at:at + (k1 - k0) * frame].reshape(k1 - k0, frame)
-            run[:, a:d] = head_bytes[k0:k1]
-            run[:, d:d + buf.shape[1]] = buf[k0:k1]
-
     n_ch = len(rows)
+    head = np.empty((n, n_ch), MESSAGE_HEADER)  # every channel message's header, by sample
+    head['opcode'] = Opcode.MESSAGE
+    head['length'] = widths[None, :] - 9
+    head['channel_id'] = np.array([cid for cid, _ in rows], np.uint16)[None, :]
+    head['sequence'] = seq[:, None]
+    head['log_time'] = log[:, None]
+    head['publish_time'] = np.asarray(publish_time, np.int64)[:, None]
+    head_bytes = head.view(np.uint8).reshape(n, n_ch, MESSAGE_HEADER.itemsize)
+    cuts = [0, *sorted({k + 1 for k in extra_k.tolist() if k + 1 < n}), n]
+    for k0, k1 in pairwise(cuts):  # runs of frames with no extra between them
+        at = int(frame_at[k0])
+        parts = [p for c, (_, buf) in enumerate(rows) for p in (head_bytes[k0:k1, c], buf[k0:k1])]
+        np.concatenate(parts, axis=1, out=records[at:at + (k1 - k0) * frame].reshape(k1 - k0,
+                                                                                     frame))
+
     starts = (frame_at[:, None] + cols[None, :-1]).reshape(-1)
     channel = np.tile(np.array([cid for cid, _ in rows], np.uint16), n)
     sample = np.repeat(np.arange(n, dtype=np.int64), n_ch)
@@ -240,19 +236,20 @@ def add_chunk(writer: Any, internals: tuple[ChunkBuilder, Statistics], block: Re
     builder.record_writer.write(block.records[int(starts[a]):int(starts[b])].data)
     ch = block.channel_id[a:b]
     log = block.log_time[a:b]
-    ids, first, counts = np.unique(ch, return_index=True, return_counts=True)
     lo, hi = int(log[0]), int(log[-1])  # the block is in log-time order
-    for j in np.argsort(first, kind='stable').tolist():
-        cid = int(ids[j])
-        sel = ch == cid
-        entries = np.empty((int(counts[j]), 2), '<u8')
-        entries[:, 0] = log[sel]
-        entries[:, 1] = starts[a:b][sel] + base
-        size = entries.nbytes
-        packed = _INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + size, cid, size) + \
-            entries.tobytes()
-        builder.message_indices[cid] = _PackedMessageIndex(cid, packed)
-        stats.channel_message_counts[cid] += int(counts[j])
+    by_channel = np.argsort(ch, kind='stable')  # each channel's messages in chunk order
+    entries = np.empty((b - a, 2), '<u8')
+    entries[:, 0] = log[by_channel]
+    entries[:, 1] = starts[a:b][by_channel] + base
+    sorted_ch = ch[by_channel]
+    edges = [0, *(np.flatnonzero(sorted_ch[1:] != sorted_ch[:-1]) + 1).tolist(), b - a]
+    runs = sorted(pairwise(edges), key=lambda r: int(by_channel[r[0]]))  # first appearance
+    for i, j in runs:
+        cid, size = int(sorted_ch[i]), (j - i) * 16
+        builder.message_indices[cid] = _PackedMessageIndex(
+            cid, _INDEX_HEADER.pack(Opcode.MESSAGE_INDEX, 6 + size, cid, size) +
+            entries[i:j].tobytes())
+        stats.channel_message_counts[cid] += j - i
     builder.message_start_time = lo if builder.num_messages == 0 else \
         min(builder.message_start_time, lo)
     builder.message_end_time = max(builder.message_end_time, hi)

@@ -20,6 +20,11 @@ written straight to the file descriptor (no user-space buffer), so a killed run 
 most the chunk in progress and stays readable (:func:`teleop_ndob_ros.bag.info.reindex`
 rebuilds the summary and metadata.yaml).
 
+:meth:`BagWriter.write_records` takes many messages at once (a :class:`.bulk.RecordBlock`
+of Message records built with numpy, as ``record_result`` builds an offline run) and writes
+them as whole chunks: the same file as :meth:`~BagWriter.write` of each, cut into the same
+chunks, without the per-message Python of mcap's ``add_message`` (:mod:`.bulk`).
+
 Timestamps are the caller's: ``log_time`` is the receive time and ``publish_time`` the send
 time, int ns (see docs/bags.md, "The clock of the timeline", for which clock the rig uses).
 

@@ -31,7 +31,8 @@ def main() -> int:
                         help="run length, s (default: the scenario's)")
     parser.add_argument('--pairs', type=int, default=3, help='A B pairs')
     args = parser.parse_args()
-    common = {} if args.duration is None else {'duration_s': args.duration}
+    common = {} if args.duration is None else {'duration_s': args.duration,
+                                               't_from_s': args.duration / 2}
     rig = load_rig(None, args.scenario, {'common': common})
     c0 = time.process_time()
     res = simulate_discrete(loop_setup(rig))

@@ -307,3 +307,11 @@ def test_chunks_are_cut_where_write_cuts_them(tmp_path: Path, chunk_size: int,
         return _mcap(tmp_path / name / 'bag').read_bytes()
 
     assert bag('bulk', True) == bag('write', False)
+
+
+def test_sampled_block_rejects_ragged_rows_and_extras_outside_the_run() -> None:
+    t = np.arange(4, dtype=np.int64)
+    with pytest.raises(ValueError, match=r'payloads of channel 1: expected \(4, L\) bytes'):
+        sampled_block(t, t, t, [(1, np.zeros((3, 8), np.uint8))])
+    with pytest.raises(ValueError, match=r'extras after samples \[4\]: expected sample'):
+        sampled_block(t, t, t, [(1, np.zeros((4, 8), np.uint8))], [(4, 1, b'x')])

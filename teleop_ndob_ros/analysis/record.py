@@ -158,8 +158,8 @@ def record_result(res: SimResult, rig: RigParams, out_dir: str | os.PathLike[str
     Every topic's messages have one CDR layout (one size) for all samples, so the whole run
     goes to :meth:`BagWriter.write_records` as one block of Message records built with numpy
     (:func:`teleop_ndob_ros.bag.bulk.sampled_block`): the same file as writing message by
-    message, 9-13x less CPU (docs/bags.md, "Offline bags in bulk"). Payloads whose sizes
-    differ from sample to sample are written message by message.
+    message, 10-12x less CPU for the 60 s paper run (docs/bags.md, "Offline bags in bulk").
+    Payloads whose sizes differ from sample to sample are written message by message.
 
     :param res: an offline result, one row per sample ``k = 0 … N``.
     :param rig: the resolved parameters the run used (stored in the run record).

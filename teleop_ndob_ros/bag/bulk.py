@@ -18,10 +18,12 @@ The hand-written part is only the byte layout of two records, from the MCAP spec
 * Message Index (opcode 0x07): ``u8 opcode, u64 length, u16 channel_id, u32 byte length of
   the entries, (u64 log_time, u64 offset in the chunk's records) per message``.
 
-Measured on the 60 s paper run (540,070 messages, 2-core development machine, CPU seconds
-of ``record_result``, alternated with the per-message path in the same minutes): see
-docs/bags.md, "Offline bags in bulk"; the bulk path is 9-13x the per-message one, and what
-is left is mostly zstd and serializing the payloads.
+Measured (``scripts/bench_record.py``: CPU seconds of ``record_result``, the per-message
+path and this one alternated in one process, 2-core development machine under load 6): the
+60 s paper run (540,070 messages) 5.43-5.93 s against 0.43-0.59 s, **10.1-12.6x**;
+ur5_payload 20 s (6 joints, 180,030 messages) 2.08-2.15 s against 0.41-0.51 s, 4.2-5.1x
+(what is left is work both paths do: zstd, the payloads' CDR, metadata.yaml and, for a
+URDF arm, the master's ``Jᵀ(q) F`` sample by sample).
 
 Chunks are cut where the per-message path cuts them: :class:`.BagWriter` closes its open
 chunk once it holds ``chunk_size`` bytes of payload, and mcap's Writer closes a chunk after
@@ -101,7 +103,7 @@ def sampled_block(log_time: I64Array, publish_time: I64Array, sequence: npt.Arra
     :param rows: ``(channel_id, payloads)``, payloads (N, L) uint8, row ``k`` the CDR bytes
         of sample ``k`` (L bytes for every sample: one layout per channel).
     :param extras: ``(k, channel_id, data)``: a message of any size after sample ``k``'s.
-    :raises ValueError: if a payload array is not (N, L).
+    :raises ValueError: if a payload array is not (N, L) or an extra's ``k`` is not a sample.
     """
     log = np.asarray(log_time, dtype=np.int64)
     n = len(log)
@@ -110,6 +112,10 @@ def sampled_block(log_time: I64Array, publish_time: I64Array, sequence: npt.Arra
         if buf.ndim != 2 or len(buf) != n:
             msg = f'payloads of channel {cid}: expected ({n}, L) bytes, got {buf.shape}'
             raise ValueError(msg)
+    bad = [k for k, _, _ in extras if not 0 <= k < n]
+    if bad:
+        msg = f'extras after samples {bad[:5]}: expected sample indexes 0 to {n - 1}'
+        raise ValueError(msg)
     widths = np.array([MESSAGE_HEADER.itemsize + buf.shape[1] for _, buf in rows], np.int64)
     cols = np.concatenate(([0], np.cumsum(widths)))
     frame = int(cols[-1])  # the bytes of one sample's channel messages
@@ -137,14 +143,14 @@ def sampled_block(log_time: I64Array, publish_time: I64Array, sequence: npt.Arra
     n_ch = len(rows)
     head = np.empty((n, n_ch), MESSAGE_HEADER)  # every channel message's header, by sample
     head['opcode'] = Opcode.MESSAGE
-    head['length'] = widths[None, :] - 9
+    head['length'] = widths[None, :] - 9  # the record's length leaves out opcode and length
     head['channel_id'] = np.array([cid for cid, _ in rows], np.uint16)[None, :]
     head['sequence'] = seq[:, None]
     head['log_time'] = log[:, None]
     head['publish_time'] = np.asarray(publish_time, np.int64)[:, None]
     head_bytes = head.view(np.uint8).reshape(n, n_ch, MESSAGE_HEADER.itemsize)
     cuts = [0, *sorted({k + 1 for k in extra_k.tolist() if k + 1 < n}), n]
-    for k0, k1 in pairwise(cuts):  # runs of frames with no extra between them
+    for k0, k1 in pairwise(cuts if rows else []):  # runs of frames with no extra between
         at = int(frame_at[k0])
         parts = [p for c, (_, buf) in enumerate(rows) for p in (head_bytes[k0:k1, c], buf[k0:k1])]
         np.concatenate(parts, axis=1, out=records[at:at + (k1 - k0) * frame].reshape(k1 - k0,
@@ -182,7 +188,7 @@ def chunk_spans(block: RecordBlock, chunk_size: int, *, open_bytes: int = 0
     :param open_bytes: bytes already in mcap's open chunk (Schema and Channel records not
         yet written in a chunk).
     """
-    rec = np.concatenate(([0], np.cumsum(np.diff(block.starts))))
+    rec = block.starts - block.starts[0]  # record bytes before message i
     pay = rec - np.arange(len(rec)) * MESSAGE_HEADER.itemsize
     m = len(block)
     spans: list[tuple[int, int]] = []

@@ -78,8 +78,7 @@ def bags(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
         mp.setattr(writer_mod, 'add_chunk', counting_chunk)
         mp.setattr(BagWriter, 'write', counting_write)
         fast = record_result(res, rig, root / 'bulk' / 'bag', scenario=scenario, argv=['x'])
-        assert calls == {'chunks': calls['chunks'], 'writes': 0} and calls['chunks'] > 3, \
-            f'the bulk path was not taken: {calls}'
+        assert calls['writes'] == 0 and calls['chunks'] > 3, f'no bulk path: {calls}'
         slow = record_result(res, rig, root / 'per_message' / 'bag', scenario=scenario,
                              argv=['x'], bulk=False)
         assert calls['writes'] > 0

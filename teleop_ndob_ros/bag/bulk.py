@@ -47,10 +47,14 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import Message, MessageIndex, Statistics
+
+try:  # a private module of mcap 1.6.0: without it, chunk_internals finds nothing
+    from mcap._chunk_builder import ChunkBuilder
+except ImportError:  # pragma: no cover
+    ChunkBuilder = None  # type: ignore[assignment,misc]
 
 U8Array = npt.NDArray[np.uint8]
 I64Array = npt.NDArray[np.int64]
@@ -218,6 +222,8 @@ class _PackedMessageIndex(MessageIndex):
 
 def chunk_internals(writer: Any) -> tuple[ChunkBuilder, Statistics] | None:
     """mcap's Writer's chunk builder and statistics, or ``None`` if they are not there."""
+    if ChunkBuilder is None:
+        return None
     builder = getattr(writer, '_Writer__chunk_builder', None)
     stats = getattr(writer, '_Writer__statistics', None)
     if not isinstance(builder, ChunkBuilder) or not isinstance(stats, Statistics):

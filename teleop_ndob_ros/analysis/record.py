@@ -158,7 +158,7 @@ def record_result(res: SimResult, rig: RigParams, out_dir: str | os.PathLike[str
     Every topic's messages have one CDR layout (one size) for all samples, so the whole run
     goes to :meth:`BagWriter.write_records` as one block of Message records built with numpy
     (:func:`teleop_ndob_ros.bag.bulk.sampled_block`): the same file as writing message by
-    message, 10-12x less CPU for the 60 s paper run (docs/bags.md, "Offline bags in bulk").
+    message, 9-13x less CPU for the 60 s paper run (docs/bags.md, "Offline bags in bulk").
     Payloads whose sizes differ from sample to sample are written message by message.
 
     :param res: an offline result, one row per sample ``k = 0 … N``.

@@ -19,9 +19,10 @@ The hand-written part is only the byte layout of two records, from the MCAP spec
   the entries, (u64 log_time, u64 offset in the chunk's records) per message``.
 
 Measured (``scripts/bench_record.py``: CPU seconds of ``record_result``, the per-message
-path and this one alternated in one process, 2-core development machine under load 6): the
-60 s paper run (540,070 messages) 5.43-5.93 s against 0.43-0.59 s, **10.1-12.6x**;
-ur5_payload 20 s (6 joints, 180,030 messages) 2.08-2.15 s against 0.41-0.51 s, 4.2-5.1x
+path and this one alternated in one process, 6 pairs, 2-core development machine under load
+5-7): the 60 s paper run (540,070 messages) 4.57-5.93 s against 0.40-0.59 s, **9.1-12.6x**
+(median 11.5x); ur5_payload 20 s (6 joints, 180,030 messages) 1.72-2.15 s against
+0.33-0.51 s, 4.2-5.7x
 (what is left is work both paths do: zstd, the payloads' CDR, metadata.yaml and, for a
 URDF arm, the master's ``Jᵀ(q) F`` sample by sample).
 

@@ -7,7 +7,6 @@ lockstep graph run and ``teleop-ndob simulate`` execute the same arithmetic.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
@@ -18,6 +17,7 @@ from .integrators import rk4_hold
 from .linalg import Mat, Vec, add_c, array_form, join, rmatvec_c, split
 from .profiles import Profile, disturbance_at_c
 from .robot import RobotModel, component_form
+from .stacked_rk4 import Stack
 from .validation import FloatArray, as_vector
 
 
@@ -80,15 +80,16 @@ class SimulatedArm:
         #: An extra joint torque held over the next period on top of ``B u`` (the master's
         #: operator impedance and force feedback, :mod:`.bilateral`), N m; None: none.
         self.joint_torque_c: Vec | None = None
-        # A URDF arm (A = I) steps on arrays: one ABA (and one Jacobian) per RK4 stage
-        # straight from the state array, no component conversion per call.
+        # A URDF arm (A = I) steps on arrays (core/stacked_rk4.py): one ABA (and one
+        # Jacobian) per RK4 stage straight from the state array, the arithmetic between them
+        # in two kernel calls per stage.
         self._arrays = bool(getattr(model, 'array_stage_ready', False))
         # an end-effector wrench depends on q; a time profile does not
         self._disturbance_needs_q = hasattr(disturbance, 'value_at_c')
-        # (state, t, u, ẋ) of the last acceleration_c: the first RK4 stage of a step from there
-        self._k1: tuple[Vec, float, Vec, FloatArray] | None = None  # (xc, t, u, q̈)
-        self._stage_fns: tuple[Any, Any] = (model.array_stage_fns()  # type: ignore[attr-defined]
-                                            if self._arrays else (None, None))
+        # (state, t, u, q̈) of the last acceleration_c: the first RK4 stage of a step from there
+        self._k1: tuple[Vec, float, Vec, FloatArray] | None = None
+        self._stack: Stack | None = None  # this arm alone
+        self._pair: tuple[SimulatedArm, Stack] | None = None  # this arm and the one after it
         self._xa: FloatArray | None = None
         self._xa_of: Vec | None = None
 
@@ -141,18 +142,8 @@ class SimulatedArm:
     def acceleration_c(self, t: float, u: Vec) -> Vec:
         """``q̈`` at the current state under input ``u`` (and ``d(t)``), rad/s², eq. (7)."""
         q, qd = self.xc[:self.n], self.xc[self.n:]
-        if self._arrays and type(q[0]) is float:  # one URDF arm: as a stage of _step_arrays
-            fd, jt = self._stage_fns
-            x = self._state_array()
-            qa, va = x[:self.n], x[self.n:]
-            tau = np.array(u, dtype=float)
-            if self._tip_force:
-                tau = jt(qa, tau)
-            if self._disturbance_c is not None:
-                tau = tau + self._disturbance_c(t, q)  # array + tuple: one conversion
-            if self.joint_torque_c is not None:
-                tau = tau + self.joint_torque_c
-            a = fd(qa, va, tau)
+        if self._arrays and type(q[0]) is float:  # one URDF arm: the first stage of a step
+            a = self._own_stack().acceleration(self._state_array(), t, u)
             # The next step_c from this state, time and input starts with this very stage.
             self._k1 = (self.xc, t, u, a)
             return tuple(a.tolist())
@@ -163,7 +154,9 @@ class SimulatedArm:
         ``u_next`` at the end of the period when that is given."""
         n = self.n
         if self._arrays and type(self.xc[0]) is float:
-            self._set_state_array(self._step_arrays(t, u, period_s, u_next))
+            x = self._own_stack().step((self._state_array(),), t, period_s, self.substeps,
+                                       ((u, u_next),), (self._first_stage(t, u),))
+            self._set_state_array(x.copy())
             return
         fd = self._forward_dynamics_c
         joint_force = self._joint_force_c
@@ -191,58 +184,18 @@ class SimulatedArm:
             self._xa, self._xa_of = np.array(self.xc, dtype=float), self.xc
         return self._xa  # type: ignore[return-value]
 
-    def _stage_accel(self, t: float, u: Vec, period_s: float, u_next: Vec | None
-                     ) -> tuple[Any, FloatArray | None]:
-        # The RK4 stage of one URDF arm on arrays over [t, t + period_s]: ``g(ts, q, q̇)``
-        # gives q̈ at a stage, and the q̈ at (xc, t, u) that acceleration_c last evaluated,
-        # when that is this step's first stage (else None). The input (held or
-        # ramped) and a time-only d(t) are evaluated once per stage time (stages 2 and 3
-        # share t + h/2).
-        fd, jt = self._stage_fns
-        if not self._tip_force:
-            jt = None
-        dist = self._disturbance_c
-        dist_q = dist is not None and self._disturbance_needs_q
-        ua = np.array(u, dtype=float)
-        slope = None if u_next is None else (np.array(u_next, dtype=float) - ua) / period_s
-        last: list[Any] = [None, None]
-        extra = (None if self.joint_torque_c is None
-                 else np.array(self.joint_torque_c, dtype=float))
-        k1 = self._k1
-        self._k1 = None  # used once: the state moves on
-        a1 = (k1[3] if k1 is not None and k1[0] is self.xc and k1[1] == t and k1[2] == u
-              else None)
+    def _own_stack(self) -> Stack:
+        if self._stack is None:
+            self._stack = Stack((self,))
+        return self._stack
 
-        def g(ts: float, q: FloatArray, qd: FloatArray) -> FloatArray:
-            if last[0] == ts:
-                us = last[1]
-            else:
-                us = ua if slope is None else ua + slope * (ts - t)
-                if dist is not None and not dist_q and jt is None:
-                    us = us + dist(ts, ())  # array + tuple: numpy converts it once
-                last[0], last[1] = ts, us
-            tau = us if jt is None else jt(q, us)
-            if dist is not None and (dist_q or jt is not None):
-                tau = tau + np.array(dist(ts, tuple(q.tolist())), dtype=float)
-            if extra is not None:
-                tau = tau + extra
-            return fd(q, qd, tau)  # type: ignore[no-any-return]
-
-        return g, a1
-
-    def _step_arrays(self, t: float, u: Vec, period_s: float,
-                     u_next: Vec | None) -> FloatArray:
-        # step_c for one URDF arm on arrays: the same stage arithmetic, elementwise.
-        n = self.n
-        g, a1 = self._stage_accel(t, u, period_s, u_next)
-        x0 = self._state_array()
-
-        def f(ts: float, x: FloatArray) -> FloatArray:
-            qd = x[n:]
-            return np.concatenate((qd, a1 if a1 is not None and ts == t and x is x0
-                                   else g(ts, x[:n], qd)))
-
-        return rk4_hold(f, t, x0, period_s, self.substeps)  # type: ignore[no-any-return]
+    def _first_stage(self, t: float, u: Vec) -> FloatArray | None:
+        # q̈ at (xc, t, u) when acceleration_c last evaluated exactly that: a step from
+        # there starts with it. Used once: the state moves on.
+        k1, self._k1 = self._k1, None
+        if k1 is not None and k1[0] is self.xc and k1[1] == t and k1[2] == u:
+            return k1[3]
+        return None
 
     def _set_state_array(self, x: FloatArray) -> None:
         self.xc = tuple(x.tolist())
@@ -268,19 +221,12 @@ def step_pair_c(first: SimulatedArm, second: SimulatedArm, t: float, u_first: Ve
     arms do not interact within a period, so each component gets the very operations of its
     own step (the same bits), and the stage arithmetic (and its numpy calls) runs once for
     both. Only where :func:`can_step_pair` (the offline loop's master and slave)."""
-    n1, n2 = first.n, second.n
-    e1 = 2 * n1
-    e2 = e1 + n2
-    g1, a1 = first._stage_accel(t, u_first, period_s, u_first_next)
-    g2, a2 = second._stage_accel(t, u_second, period_s, None)
-    x0 = np.concatenate((first._state_array(), second._state_array()))
-
-    def f(ts: float, x: FloatArray) -> FloatArray:
-        q1, v1, q2, v2 = x[:n1], x[n1:e1], x[e1:e2], x[e2:]
-        start = ts == t and x is x0
-        return np.concatenate((v1, a1 if start and a1 is not None else g1(ts, q1, v1),
-                               v2, a2 if start and a2 is not None else g2(ts, q2, v2)))
-
-    x = rk4_hold(f, t, x0, period_s, first.substeps)
-    first._set_state_array(x[:e1])
-    second._set_state_array(x[e1:])
+    pair = first._pair
+    if pair is None or pair[0] is not second:
+        pair = first._pair = (second, Stack((first, second)))
+    x = pair[1].step((first._state_array(), second._state_array()), t, period_s,
+                     first.substeps, ((u_first, u_first_next), (u_second, None)),
+                     (first._first_stage(t, u_first), second._first_stage(t, u_second)))
+    e1 = 2 * first.n
+    first._set_state_array(x[:e1].copy())
+    second._set_state_array(x[e1:].copy())

@@ -174,6 +174,7 @@ class NonlinearDisturbanceObserver:
         self._delta_c: Vec | None = None
         self._u0_prev: Vec | None = None
         self._mirror: tuple[Vec, Vec, FloatArray, FloatArray] | None = None
+        self._estimate_a: tuple[Vec, FloatArray] | None = None  # (d̂ returned, as an array)
 
     # Gains and state live in component form (see :mod:`.linalg`); ``L`` and ``delta`` are
     # their array views.
@@ -334,7 +335,18 @@ class NonlinearDisturbanceObserver:
         self._delta_c = tuple(delta.tolist())
         self._u0_prev = tuple(u0.tolist())
         self._mirror = (self._delta_c, self._u0_prev, delta, u0)
-        return tuple((delta + p).tolist())
+        d_hat_a = delta + p
+        d_hat = tuple(d_hat_a.tolist())
+        self._estimate_a = (d_hat, d_hat_a)
+        return d_hat
+
+    def estimate_array(self, d_hat: Vec) -> FloatArray:
+        """``d_hat`` (an estimate this observer returned) as an array: the one the array
+        path computed it from when it is the last one, else a conversion."""
+        hit = self._estimate_a
+        if hit is not None and hit[0] is d_hat:
+            return hit[1]
+        return np.array(d_hat, dtype=float)
 
     # -- array form, generated from the component forms above --------------------------
     p = array_form(p_c)

@@ -92,6 +92,7 @@ class SimulatedArm:
         self._pair: tuple[SimulatedArm, Stack] | None = None  # this arm and the one after it
         self._xa: FloatArray | None = None
         self._xa_of: Vec | None = None
+        self._qdd: tuple[Vec, FloatArray] | None = None  # the last acceleration_c, as array
 
     # The state lives in component form (floats for one arm, (B,) arrays for a batch);
     # ``x``, ``q`` and ``qd`` are array views of it for callers of the array API.
@@ -146,7 +147,8 @@ class SimulatedArm:
             a = self._own_stack().acceleration(self._state_array(), t, u)
             # The next step_c from this state, time and input starts with this very stage.
             self._k1 = (self.xc, t, u, a)
-            return tuple(a.tolist())
+            self._qdd = (tuple(a.tolist()), a)
+            return self._qdd[0]
         return self._forward_dynamics_c(q, qd, self._joint_force_c(t, q, u))
 
     def step_c(self, t: float, u: Vec, period_s: float, u_next: Vec | None = None) -> None:
@@ -156,7 +158,7 @@ class SimulatedArm:
         if self._arrays and type(self.xc[0]) is float:
             x = self._own_stack().step((self._state_array(),), t, period_s, self.substeps,
                                        ((u, u_next),), (self._first_stage(t, u),))
-            self._set_state_array(x.copy())
+            self._set_state_array(x)
             return
         fd = self._forward_dynamics_c
         joint_force = self._joint_force_c
@@ -176,6 +178,14 @@ class SimulatedArm:
             return qd + fd(q, qd, joint_force(ts, q, us))
 
         self.xc = rk4_hold(f, t, self.xc, period_s, self.substeps)
+
+    def arrays_of(self, qdd: Vec) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """``(q, q̇, q̈)`` as arrays, ``q̈`` the tuple acceleration_c just returned: the
+        arrays a URDF arm already holds (no conversion), for a caller on arrays."""
+        x = self._state_array()
+        hit = self._qdd
+        a = hit[1] if hit is not None and hit[0] is qdd else np.array(qdd, dtype=float)
+        return x[:self.n], x[self.n:], a
 
     def _state_array(self) -> FloatArray:
         # ``xc`` as an array, converted once per state: a step leaves its result here, and
@@ -228,5 +238,5 @@ def step_pair_c(first: SimulatedArm, second: SimulatedArm, t: float, u_first: Ve
                      first.substeps, ((u_first, u_first_next), (u_second, None)),
                      (first._first_stage(t, u_first), second._first_stage(t, u_second)))
     e1 = 2 * first.n
-    first._set_state_array(x[:e1].copy())
-    second._set_state_array(x[e1:].copy())
+    first._set_state_array(x[:e1])  # views of a new array, never written
+    second._set_state_array(x[e1:])

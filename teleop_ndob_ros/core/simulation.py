@@ -237,6 +237,9 @@ def run_loop(setup: LoopSetup, master: SimulatedArm, slave: SimulatedArm,
     # the end of sample k) share the period and nothing in between reads them: two URDF arms
     # on arrays then take one stacked RK4 (plant.step_pair_c, the same bits as two steps).
     paired = can_step_pair(master, slave)
+    # ... and the TTC then takes the master's and the observer's arrays (no conversion)
+    arrays = (paired and linked is None and controller.takes_arrays
+              and isinstance(observer, NonlinearDisturbanceObserver))
     force_next = force
     for k in range(N + 1):
         t = times[k]
@@ -255,7 +258,11 @@ def run_loop(setup: LoopSetup, master: SimulatedArm, slave: SimulatedArm,
             felt = observer.felt if isinstance(observer, ObserverSet) else d_hat
             master.joint_torque_c = bilateral.torque_c(k, x_m, x, felt)
         qdd_m = master.acceleration_c(t, force)
-        if linked is None:
+        if arrays:
+            qa_m, qda_m, qdda_m = master.arrays_of(qdd_m)
+            tau = controller.torque_c(q, qd, qa_m, qda_m, qdda_m,
+                                      observer.estimate_array(d_hat))  # type: ignore[union-attr]
+        elif linked is None:
             tau = controller.torque_c(q, qd, x_m[:n], x_m[n:], qdd_m, d_hat)
         else:  # the reference that crossed the link (core/prediction.py)
             r = linked.step(k * grid.period_ns, np.array(x_m[:n]), np.array(x_m[n:]),

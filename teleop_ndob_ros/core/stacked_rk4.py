@@ -216,6 +216,9 @@ class Stack:
                 fl |= DIST
             ln.flags = fl
             o += 2 * n
+        self.served = [bool((self.fused >> j) & 1) for j in range(len(self.lanes))]
+        self.fused_d = [ln for j, ln in enumerate(self.lanes)
+                        if self.served[j] and ln.dist is not None]
         self.torques, self.advance = kernels()
 
     def _load(self, j: int, u: Sequence[float], u_next: Sequence[float] | None) -> None:
@@ -258,7 +261,7 @@ class Stack:
         """RK4 of every arm from ``x0s`` over ``[t, t + period_s]`` in ``substeps`` steps;
         ``inputs``: each arm's ``(u, u_next or None)``; ``first``: each arm's q̈ at its
         first stage when already known (:meth:`acceleration`), else None. Returns the
-        stacked end state (a buffer: copy what you keep)."""
+        stacked end state (a new array)."""
         Xb, P, lay = self.Xb, self.P, self.lay
         lanes = self.lanes
         for j, x in enumerate(x0s):
@@ -266,21 +269,20 @@ class Stack:
             self._load(j, *inputs[j])
         Xb[1] = Xb[0]
         h = period_s / substeps
-        times: list[float] = []
-        for i in range(substeps):
+        times = [t, t + 0.5 * h, t + 0.5 * h, t + h]
+        for i in range(1, substeps):
             ti = t + i * h
             times += (ti, ti + 0.5 * h, ti + 0.5 * h, ti + h)
         last = len(times) - 1
-        fused = self.fused
-        served = [(fused >> j) & 1 for j in range(len(lanes))]
-        fused_d = [ln for j, ln in enumerate(lanes) if served[j] and ln.dist is not None]
+        fused, served, fused_d = self.fused, self.served, self.fused_d
         a = [self.a_dummy, self.a_dummy]
         for j, ln in enumerate(lanes):  # the first stage's torques _advance will not give
             if served[j] and first[j] is None:
                 self._arm_force(j, ln, t, 0.0, period_s)
         advance, aba = self.advance, lanes[0].aba
+        arms = list(enumerate(lanes))
         for k, ts in enumerate(times):
-            for j, ln in enumerate(lanes):
+            for j, ln in arms:
                 if k == 0 and first[j] is not None:
                     a[j] = first[j]  # type: ignore[assignment]
                     continue
@@ -296,4 +298,4 @@ class Stack:
                 advance(Xb, P, lay, a[0], a[1], k & 3, h, tn - t, period_s, fused)
             else:
                 advance(Xb, P, lay, a[0], a[1], k & 3, h, 0.0, period_s, 0)
-        return Xb[0]  # type: ignore[no-any-return]
+        return Xb[0].copy()  # type: ignore[no-any-return]

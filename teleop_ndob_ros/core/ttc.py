@@ -9,6 +9,8 @@ only with ``d̂`` does substituting
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from .linalg import Vec, add_c, array_form, clip_c, matvec_c, split, split_mat, sub_c
@@ -71,6 +73,12 @@ class TrajectoryTrackingController:
                              else np.asarray(torque_limit_Nm, dtype=float))
 
     @property
+    def takes_arrays(self) -> bool:
+        """True when :meth:`torque_c` runs on arrays for one arm (a URDF arm, ``A = I``):
+        the master's signals and ``d̂`` may then be handed over as arrays."""
+        return self._terms_c is not None and self.p1.ndim == 2 and self.p2.ndim == 2
+
+    @property
     def torque_limit(self) -> FloatArray | None:
         """Symmetric per-joint limit ``(n,)``, N m; None for none."""
         return self._torque_limit
@@ -100,14 +108,18 @@ class TrajectoryTrackingController:
         # Component form (see :mod:`.linalg`) of the gains, for :meth:`torque_c`.
         self._p1c, self._p2c = split_mat(self.p1), split_mat(self.p2)
 
-    def torque_c(self, q: Vec, qd: Vec, q_m: Vec, qd_m: Vec, qdd_m: Vec,
-                 d_hat: Vec | None) -> Vec:
+    def torque_c(self, q: Vec, qd: Vec, q_m: Vec | FloatArray, qd_m: Vec | FloatArray,
+                 qdd_m: Vec | FloatArray, d_hat: Vec | FloatArray | None) -> Vec:
         """``τ = C + f + g - d̂ + M(q) (q̈_m - p1 ė - p2 e)``, ``e = q - q_m``, eq. (20), N m;
         clipped to the torque limit if one is set.
 
         :param q, qd: slave position (rad) and velocity (rad/s), ``(..., n)``.
         :param q_m, qd_m, qdd_m: master position, velocity, acceleration (rad/s²).
         :param d_hat: the NDOB estimate, N m; ignored (``d̂ ≡ 0``) without the observer.
+
+        For one URDF arm the master's signals and ``d̂`` may also be arrays (the offline
+        loop hands over those the master and the observer hold): the array path's
+        products are the same either way, so is the result, bit for bit.
         """
         if self._terms_c is not None and type(q[0]) is float and self.p1.ndim == 2 \
                 and self.p2.ndim == 2:
@@ -122,12 +134,13 @@ class TrajectoryTrackingController:
                 tau_a = tau_a - d_hat
             tau = tuple(tau_a.tolist())
         else:
+            q_m, qd_m, qdd_m = cast(Vec, q_m), cast(Vec, qd_m), cast(Vec, qdd_m)
             e = sub_c(q, q_m)
             ed = sub_c(qd, qd_m)
             v = sub_c(sub_c(qdd_m, matvec_c(self._p1c, ed)), matvec_c(self._p2c, e))
             tau = add_c(self._bias_c(q, qd), matvec_c(self._mass_matrix_c(q), v))
             if self.use_observer and d_hat is not None:
-                tau = sub_c(tau, d_hat)
+                tau = sub_c(tau, cast(Vec, d_hat))
         if self._limit_c is not None:
             tau = clip_c(tau, self._limit_c)
         return tau

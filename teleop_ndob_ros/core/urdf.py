@@ -23,7 +23,7 @@ Longer than 400 lines because one class holds three views of the same Pinocchio 
 must stay together: construction and validation (joints, locked joints, frames, payload,
 limits), the array and component forms of the :class:`RobotModel` interface, and the
 one-arm array paths the loop's RK4 stages, observer and controller call per sample
-(:meth:`UrdfArm.array_stage_fns`, :meth:`UrdfArm.state_terms_c`); splitting them would
+(:meth:`UrdfArm.state_terms_c`; the RK4 stages' in core/stacked_rk4.py); splitting them would
 spread the model/data pair and its caches across modules.
 """
 
@@ -378,39 +378,9 @@ class UrdfArm:
     # -- one arm on arrays, URDF coordinates (A = I): the plant's fused RK4 stages -------
     @property
     def array_stage_ready(self) -> bool:
-        """True when :meth:`forward_dynamics_array` and :meth:`input_torque_array` apply
-        (``A = I``: ``q`` is the URDF's own joint vector, in Pinocchio's order)."""
+        """True when the array paths apply (core/stacked_rk4.py, :meth:`state_terms_c`;
+        ``A = I``: ``q`` is the URDF's own joint vector, in Pinocchio's order)."""
         return self._identity
-
-    def forward_dynamics_array(self, q: FloatArray, qd: FloatArray,
-                               tau: FloatArray) -> FloatArray:
-        """``q̈`` by ABA for one arm, ``A = I``, friction subtracted first: arrays in and
-        out, no conversion (what :meth:`forward_dynamics_c` does, less its dispatch)."""
-        if self._has_friction:
-            tau = tau - self._b_pin * qd
-        return _pin().aba(self.model, self.data, q, qd, tau)  # type: ignore[no-any-return]
-
-    def array_stage_fns(self) -> tuple[Any, Any]:
-        """:meth:`forward_dynamics_array` and :meth:`input_torque_array` as closures over
-        the model, the data and the Pinocchio functions, for a loop that calls them at
-        every RK4 stage (no attribute look-ups per call)."""
-        pin = _pin()
-        aba, jac, lwa = pin.aba, pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED
-        m, d, b, ee = self.model, self.data, self._b_pin, self._ee
-        rows = self._rows if self._jrows is None else slice(0, 6)
-
-        def fd(q: FloatArray, qd: FloatArray, tau: FloatArray) -> FloatArray:
-            return aba(m, d, q, qd, tau - b * qd)  # type: ignore[no-any-return]
-
-        def fd_free(q: FloatArray, qd: FloatArray, tau: FloatArray) -> FloatArray:
-            return aba(m, d, q, qd, tau)  # type: ignore[no-any-return]
-
-        def jt(q: FloatArray, force: FloatArray) -> FloatArray:
-            # ``Jᵀ F`` as ``(J[rows])ᵀ.dot(F)``: numpy's product without np.dot's dispatch
-            return jac(m, d, q, ee, lwa)[rows].T.dot(force)  # type: ignore[no-any-return]
-
-        return (fd if self._has_friction else fd_free,
-                self.input_torque_array if self.task_axes == 'joint' else jt)
 
     def state_terms_c(self, q: Vec, qd: Vec) -> tuple[FloatArray, FloatArray, FloatArray,
                                                        FloatArray, FloatArray]:
@@ -431,16 +401,6 @@ class UrdfArm:
                  C.dot(va) + C.T.dot(va))
         self._terms = (q, qd, terms)
         return terms
-
-    def input_torque_array(self, q: FloatArray, force: FloatArray) -> FloatArray:
-        """``Jᵀ(q) F`` of the human force (:meth:`jacobian`'s rows) for one arm,
-        ``A = I``, arrays."""
-        if self.task_axes == 'joint':
-            return force
-        pin = _pin()
-        J = pin.computeFrameJacobian(self.model, self.data, q, self._ee,
-                                     pin.LOCAL_WORLD_ALIGNED)
-        return np.dot(force, J if self._jrows is not None else J[self._rows])  # type: ignore
 
     def _map_c(self, f: Any, *comps: Vec) -> FloatArray:
         # Component form (see :mod:`.linalg`) to arrays: a tuple of floats is one arm, array

@@ -90,3 +90,17 @@ def test_the_stacked_step_integrates_the_plants_ode() -> None:
     step_pair_c(master, slave, 0.0, F0, F1, tau, h)
     assert_allclose(master.xc, rk4_hold(f_master, 0.0, xm, h), rtol=0, atol=1e-12)
     assert_allclose(slave.xc, rk4_hold(f_slave, 0.0, xs, h), rtol=0, atol=1e-12)
+
+
+def test_a_sinusoid_written_into_a_buffer_is_its_value() -> None:
+    # Sinusoid.value_into (the stacked step's disturbance) writes only the components with
+    # an amplitude: after a first full write the buffer is value_c at every later time.
+    from teleop_ndob_ros.core.profiles import Sinusoid
+
+    p = Sinusoid([1.0, 2.0, 3.0, 4.0], [0.0, 5.0, 0.0, -2.0], [1.0, 2.0, 3.0, 0.5],
+                 [0.0, 0.3, 0.0, 1.0])
+    buf = np.array(p.value_c(0.0))
+    for t in np.linspace(0.0, 7.0, 29).tolist():
+        p.value_into(t, buf)
+        assert tuple(buf.tolist()) == p.value_c(t)
+    assert np.ptp(buf) > 0.0

@@ -158,7 +158,7 @@ class SimulatedArm:
         if self._arrays and type(self.xc[0]) is float:
             x = self._own_stack().step((self._state_array(),), t, period_s, self.substeps,
                                        ((u, u_next),), (self._first_stage(t, u),))
-            self._set_state_array(x)
+            self._set_state_array(x[0])
             return
         fd = self._forward_dynamics_c
         joint_force = self._joint_force_c
@@ -234,9 +234,8 @@ def step_pair_c(first: SimulatedArm, second: SimulatedArm, t: float, u_first: Ve
     pair = first._pair
     if pair is None or pair[0] is not second:
         pair = first._pair = (second, Stack((first, second)))
-    x = pair[1].step((first._state_array(), second._state_array()), t, period_s,
-                     first.substeps, ((u_first, u_first_next), (u_second, None)),
-                     (first._first_stage(t, u_first), second._first_stage(t, u_second)))
-    e1 = 2 * first.n
-    first._set_state_array(x[:e1])  # views of a new array, never written
-    second._set_state_array(x[e1:])
+    x1, x2 = pair[1].step((first._state_array(), second._state_array()), t, period_s,
+                          first.substeps, ((u_first, u_first_next), (u_second, None)),
+                          (first._first_stage(t, u_first), second._first_stage(t, u_second)))
+    first._set_state_array(x1)
+    second._set_state_array(x2)

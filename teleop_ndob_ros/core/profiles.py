@@ -162,18 +162,32 @@ class Sinusoid:
         self._active = ([(i, *c) for i, c in enumerate(self._coeff_c) if c[1] != 0.0]
                         if self._floats else [])
 
+    def _fill(self, t: float, out: list[float] | FloatArray) -> None:
+        # the components with an amplitude, float coefficients: o + a sin(ω t + φ)
+        sin = math.sin
+        for i, o, a, w, ph in self._active:
+            out[i] = o + a * sin(w * t + ph)
+
     def value_c(self, t: float) -> Vec:
         if self._floats:
-            sin = math.sin
             out = self._base.copy()
-            for i, o, a, w, ph in self._active:
-                out[i] = o + a * sin(w * t + ph)
+            self._fill(t, out)
             return tuple(out)
         out = []
         for o, a, w, ph in self._coeff_c:
             arg = w * t + ph
             out.append(o + a * fn(arg).sin(arg))
         return tuple(out)
+
+    def value_into(self, t: float, out: FloatArray) -> None:
+        """:meth:`value_c` written into ``out`` ``(m,)``, the same arithmetic, for a caller
+        that keeps the signal in a buffer (core/stacked_rk4.py): with float coefficients
+        only the components with an amplitude are written (``out`` holds the others from
+        an earlier call), which is what makes it cheaper than ``out[:] = value_c(t)``."""
+        if self._floats:
+            self._fill(t, out)
+        else:
+            out[:] = self.value_c(t)
 
     def value(self, t: float) -> FloatArray:
         return self.offset + self.amplitude * np.sin(self.omega * t + self.phase)

@@ -168,10 +168,23 @@ class _Lane:
         self.dist = arm._disturbance_c
         self.dist_q = self.dist is not None and arm._disturbance_needs_q
         self.d_ts: float | None = None  # the time of the disturbance in the buffer
+        # ``profile.value_into(t, buffer)`` of a time profile that has it, else None
+        self.fill: Callable[[float, FloatArray], None] | None = None
+        self.into = (getattr(arm.disturbance, 'value_into', None)
+                     if self.dist is not None and not self.dist_q else None)
         # set by Stack: the offset in the stacked state, views of the buffers, the flags
         self.o = 0
         self.q = self.v = self.tau = self.dbuf = self.u0 = self.u1 = self.ex = np.zeros(0)
         self.flags = 0
+
+
+    def put_d(self, ts: float) -> None:
+        """The time profile's ``d(ts)`` into the arm's buffer."""
+        if self.fill is not None:
+            self.fill(ts, self.dbuf)
+        else:
+            self.dbuf[:] = self.dist(ts, ())  # type: ignore[misc]
+        self.d_ts = ts
 
 
 class Stack:
@@ -198,6 +211,9 @@ class Stack:
             ln.q, ln.v = self.Xb[1, o:o + n], self.Xb[1, o + n:o + 2 * n]
             ln.tau = self.P[j, TAU, :n]
             ln.dbuf = self.P[j, D, :n]
+            if ln.into is not None:  # the buffer holds d(t) from a first full write on
+                ln.dbuf[:] = ln.dist(0.0, ())  # type: ignore[misc]
+                ln.fill = ln.into
             fl = 0
             if ln.rows is not None:
                 fl |= JACOBIAN
@@ -220,6 +236,7 @@ class Stack:
         self.fused_d = [ln for j, ln in enumerate(self.lanes)
                         if self.served[j] and ln.dist is not None]
         self.torques, self.advance = kernels()
+        self._last: list[FloatArray] = []  # what the last step returned
 
     def _load(self, j: int, u: Sequence[float], u_next: Sequence[float] | None) -> None:
         # inputs and the extra joint torque of arm j for the coming stages
@@ -241,8 +258,7 @@ class Stack:
         if ln.dist_q:
             ln.dbuf[:] = ln.dist(ts, tuple(ln.q.tolist()))
         elif ln.dist is not None and ln.d_ts != ts:
-            ln.dbuf[:] = ln.dist(ts, ())
-            ln.d_ts = ts
+            ln.put_d(ts)
         J = self.Xb if ln.rows is None else ln.jac(ln.m, ln.d, ln.q, ln.ee, ln.lwa)
         self.torques(self.Xb, self.P, self.lay, J, j, dt, period)
 
@@ -257,23 +273,27 @@ class Stack:
 
     def step(self, x0s: Sequence[FloatArray], t: float, period_s: float, substeps: int,
              inputs: Sequence[tuple[Sequence[float], Sequence[float] | None]],
-             first: Sequence[FloatArray | None]) -> FloatArray:
+             first: Sequence[FloatArray | None]) -> list[FloatArray]:
         """RK4 of every arm from ``x0s`` over ``[t, t + period_s]`` in ``substeps`` steps;
         ``inputs``: each arm's ``(u, u_next or None)``; ``first``: each arm's q̈ at its
-        first stage when already known (:meth:`acceleration`), else None. Returns the
-        stacked end state (a new array)."""
+        first stage when already known (:meth:`acceleration`), else None. Returns each
+        arm's end state (views of one new array, never written)."""
         Xb, P, lay = self.Xb, self.P, self.lay
         lanes = self.lanes
-        for j, x in enumerate(x0s):
-            Xb[0, lanes[j].o:lanes[j].o + len(x)] = x
+        last = self._last
+        # Xb[0] and Xb[1] hold the last step's end: only a state set since is copied in
+        if any(x is not y for x, y in zip(x0s, last)) or len(last) != len(x0s):
+            for j, x in enumerate(x0s):
+                Xb[0, lanes[j].o:lanes[j].o + len(x)] = x
+            Xb[1] = Xb[0]
+        for j in range(len(x0s)):
             self._load(j, *inputs[j])
-        Xb[1] = Xb[0]
         h = period_s / substeps
         times = [t, t + 0.5 * h, t + 0.5 * h, t + h]
         for i in range(1, substeps):
             ti = t + i * h
             times += (ti, ti + 0.5 * h, ti + 0.5 * h, ti + h)
-        last = len(times) - 1
+        end = len(times) - 1
         fused, served, fused_d = self.fused, self.served, self.fused_d
         a = [self.a_dummy, self.a_dummy]
         for j, ln in enumerate(lanes):  # the first stage's torques _advance will not give
@@ -289,13 +309,14 @@ class Stack:
                 if not served[j]:
                     self._arm_force(j, ln, ts, ts - t, period_s)
                 a[j] = aba(ln.m, ln.d, ln.q, ln.v, ln.tau)
-            if k < last:
+            if k < end:
                 tn = times[k + 1]
                 for ln in fused_d:  # d at the next stage's time, for _advance
                     if ln.d_ts != tn:
-                        ln.dbuf[:] = ln.dist(tn, ())
-                        ln.d_ts = tn
+                        ln.put_d(tn)
                 advance(Xb, P, lay, a[0], a[1], k & 3, h, tn - t, period_s, fused)
             else:
                 advance(Xb, P, lay, a[0], a[1], k & 3, h, 0.0, period_s, 0)
-        return Xb[0].copy()  # type: ignore[no-any-return]
+        out = Xb[0].copy()
+        self._last = [out[ln.o:ln.o + 2 * ln.n] for ln in lanes]
+        return self._last

@@ -18,9 +18,10 @@ cost). The kernels are compiled by numba (``cache=True``, so a process after the
 loads them from ``__pycache__``); numba does not contract ``a * b + c`` into an FMA without
 ``fastmath``, so the compiled kernels give the very bits of the same functions run as plain
 Python (``test_urdf_stacked``), which is what runs when numba cannot be imported or
-``TELEOP_NDOB_JIT=0``. Measured on the ``ur5_payload`` arms (docs/performance.md): the
+``TELEOP_NDOB_JIT=0``. Measured on the ``ur5_payload`` arms (docs/robots.md, Speed): the
 master's ``q̈`` and the stacked step of both arms take 29 µs of Python per period beside
-their 23 µs of Pinocchio calls, against 46 µs on the numpy stages this replaced (1.6x).
+their 23 µs of Pinocchio calls, against 46 µs on the numpy stages this replaced (1.6x;
+alternated three times, load 2-3); 26-28 against 56-69 µs at load 3-5 (2.1-2.5x).
 """
 
 from __future__ import annotations

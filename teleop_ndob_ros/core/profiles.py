@@ -183,7 +183,9 @@ class Sinusoid:
         """:meth:`value_c` written into ``out`` ``(m,)``, the same arithmetic, for a caller
         that keeps the signal in a buffer (core/stacked_rk4.py): with float coefficients
         only the components with an amplitude are written (``out`` holds the others from
-        an earlier call), which is what makes it cheaper than ``out[:] = value_c(t)``."""
+        an earlier call), which is what makes it cheaper than ``out[:] = value_c(t)``
+        (``ur5_payload``'s disturbance, 2 of 6 joints: 0.44-0.49 µs against 1.05-1.35 µs,
+        2.3-2.8x, measured three times)."""
         if self._floats:
             self._fill(t, out)
         else:

@@ -166,8 +166,10 @@ def clock_ns_from_cdr(data: bytes) -> int:
         raise BadInputError('clock', 'bad_stamp',
                             f'clock: expected a CDR-encoded rosgraph_msgs/Clock, got '
                             f'{len(data)} bytes {bytes(data[:12])!r}')
-    sec, nsec = struct.unpack_from('<iI' if data[1] == 1 else '>iI', data, 4)
-    return _checked_stamp(sec, nsec, 'clock')
+    sec, nsec = (_LE if data[1] == 1 else _BE)[1].unpack_from(data, 4)
+    if sec < 0 or nsec >= _NS:
+        return _checked_stamp(sec, nsec, 'clock')  # raises
+    return sec * _NS + nsec
 
 
 def leading_stamp_ns(data: bytes) -> int:

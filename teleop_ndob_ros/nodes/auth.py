@@ -34,6 +34,10 @@ nor checks: it accepts any publisher, as before, and says so once at start (a wa
 in its diagnostics (``auth: off``). A rig node *with* the key rejects that node's untagged
 messages. ``run --allow-external-commanders`` keeps the tags but lets the receivers accept
 untagged messages too (the coordinator still counts only the rig's own commands).
+
+Longer than 400 lines because the key, the tag, its checks and the nodes' hooks are one
+contract: what a publisher tags is what a receiver checks, and a change to one is read
+against the other here.
 """
 
 from __future__ import annotations
@@ -127,8 +131,22 @@ def add_to_params_file(params_file: Path, *, key_file: Path | None,
 
 
 # -- tags ------------------------------------------------------------------------------------
+#: per key (by its digest), the messages known to carry a valid tag, the latest per topic:
+#: the ones this process signed or already checked (see :meth:`Signer.known`)
+_KNOWN: dict[bytes, dict[str, bytes]] = {}
+_KNOWN_KEYS = 16
+
+
 class Signer:
-    """Computes tags under one key; :meth:`tag` is what publishers and verifiers share."""
+    """Computes tags under one key; :meth:`tag` is what publishers and verifiers share.
+
+    The signers of one key in a process (the nodes of a layout ``single`` or ``sides``
+    process, and the runner's coordinator) share what they know: the wire bytes of the
+    latest message on each topic that one of them tagged or found validly tagged
+    (:meth:`remember`). A message received with exactly those bytes (:meth:`known`) carries
+    that valid tag, so its check needs no second MAC: the same acceptance, each tag
+    computed once per process.
+    """
 
     def __init__(self, key: bytes) -> None:
         if len(key) != KEY_BYTES:
@@ -138,28 +156,34 @@ class Signer:
         #: costs a compression of its own)
         self._topics: dict[str, Any] = {}
         self._names: dict[tuple[str, ...], bytes] = {}
+        known_id = hashlib.blake2b(key, digest_size=16).digest()  # not the key itself
+        if known_id not in _KNOWN and len(_KNOWN) >= _KNOWN_KEYS:
+            _KNOWN.clear()
+        self._known = _KNOWN.setdefault(known_id, {})
+
+    def _base(self, topic: str) -> Any:
+        base = hashlib.blake2b(key=self._key, digest_size=TAG_BYTES)
+        base.update(topic.encode())
+        base.update(b'\0')
+        self._topics[topic] = base
+        return base
 
     def tag(self, topic: str, stamp_ns: int, names: Iterable[str], *arrays: Any) -> str:
         """The hex tag of one message: ``topic``, ``stamp_ns``, joint ``names`` (may be
-        empty) and float64 ``arrays`` (little-endian bytes)."""
-        base = self._topics.get(topic)
-        if base is None:
-            base = hashlib.blake2b(key=self._key, digest_size=TAG_BYTES)
-            base.update(topic.encode())
-            base.update(b'\0')
-            self._topics[topic] = base
-        names = tuple(names)
+        empty) and float64 ``arrays`` (each its length as int64, then its values, little
+        endian)."""
+        base = self._topics.get(topic) or self._base(topic)
+        names = names if type(names) is tuple else tuple(names)
         joined = self._names.get(names)
         if joined is None:
             if len(self._names) >= _NAMES_KEEP:
                 self._names.clear()
             joined = self._names[names] = '\0'.join(names).encode()
-        parts = [_Q.pack(stamp_ns), joined]
-        for a in arrays:
-            parts.append(_Q.pack(len(a)))
-            parts.append(a.tobytes() if a.dtype == _F8 else a.astype(_F8).tobytes())
         h = base.copy()
-        h.update(b''.join(parts))
+        h.update(b''.join([_Q.pack(stamp_ns), joined,
+                           *[_Q.pack(len(a)) + (a.tobytes() if a.dtype == _F8
+                                                else a.astype(_F8).tobytes())
+                             for a in arrays]]))
         return h.hexdigest()
 
     def frame_id(self, topic: str, stamp_ns: int, names: Sequence[str], *arrays: Any) -> str:
@@ -170,6 +194,18 @@ class Signer:
         """``layout.dim[0].label`` of a tagged Float64MultiArray."""
         return (f'{TAG_PREFIX}{stamp_ns:0{_STAMP_DIGITS}d}:'
                 f'{self.tag(topic, stamp_ns, (), data)}')
+
+    def remember(self, topic: str, data: bytes) -> None:
+        """``data``, a serialized message on ``topic`` that carries a valid tag (this
+        process tagged it, or checked it), for :meth:`known`."""
+        self._known[topic] = data
+
+    def known(self, topic: str, data: Any) -> bool:
+        """Whether the serialized message ``data`` is one :meth:`remember` was told of:
+        byte for byte, so it parses to the same message, valid tag included (bytes the
+        middleware adds after a message are not part of it, hence the prefix)."""
+        k = self._known.get(topic)
+        return k is not None and type(data) is bytes and data.startswith(k)
 
 
 def label_stamp(label: str) -> int | None:
@@ -208,33 +244,42 @@ class Verifier:
                                 f'{stamp_ns / 1e9:.9f} s, not after the last accepted one '
                                 f'({self.last_ns / 1e9:.9f} s): a replay')
 
-    def check_joint_state(self, msg: Any) -> bool:
+    def check_joint_state(self, msg: Any, data: Any = None) -> bool:
         """Check a parsed JointState (:class:`~.convert.RawJointState`); True if it carried
         a valid tag.
 
+        :param data: the serialized message ``msg`` was parsed from, if at hand: one this
+            process tagged or checked already (:meth:`Signer.known`) needs no second MAC.
         :raises BadInputError: ``unauthenticated`` (no or a wrong tag) or ``replayed``.
         """
-        if self.signer is None:
+        signer = self.signer
+        if signer is None:
             return False
-        fid = msg.frame_id
-        if not fid.startswith(TAG_PREFIX):
-            if self.required:
-                raise _unauthenticated(self.topic, 'an untagged JointState')
-            return False
-        want = self.signer.tag(self.topic, msg.stamp_ns, msg.name, msg.position,
-                               msg.velocity, msg.effort)
-        if not hmac.compare_digest(fid[len(TAG_PREFIX):], want):
-            raise _unauthenticated(self.topic, 'a JointState with a wrong tag')
+        if data is None or not signer.known(self.topic, data):
+            fid = msg.frame_id
+            if not fid.startswith(TAG_PREFIX):
+                if self.required:
+                    raise _unauthenticated(self.topic, 'an untagged JointState')
+                return False
+            want = signer.tag(self.topic, msg.stamp_ns, msg.name, msg.position,
+                              msg.velocity, msg.effort)
+            if not hmac.compare_digest(fid[len(TAG_PREFIX):], want):
+                raise _unauthenticated(self.topic, 'a JointState with a wrong tag')
+            if data is not None:
+                signer.remember(self.topic, data)
         self._check_stamp(msg.stamp_ns)
         return True
 
-    def check_array(self, labels: Sequence[str], data: Any) -> int | None:
+    def check_array(self, labels: Sequence[str], data: Any, raw: Any = None) -> int | None:
         """Check a Float64MultiArray's tag label; the stamp it carries (None if untagged
         and that is allowed).
 
+        :param raw: the serialized message ``labels`` and ``data`` were parsed from, if at
+            hand (see :meth:`check_joint_state`).
         :raises BadInputError: ``unauthenticated`` (no or a wrong tag) or ``replayed``.
         """
-        if self.signer is None:
+        signer = self.signer
+        if signer is None:
             return None
         label = labels[0] if labels else ''
         stamp = label_stamp(label)
@@ -242,9 +287,12 @@ class Verifier:
             if self.required:
                 raise _unauthenticated(self.topic, 'an untagged Float64MultiArray')
             return None
-        want = self.signer.tag(self.topic, stamp, (), data)
-        if not hmac.compare_digest(label[len(TAG_PREFIX) + _STAMP_DIGITS + 1:], want):
-            raise _unauthenticated(self.topic, 'a Float64MultiArray with a wrong tag')
+        if raw is None or not signer.known(self.topic, raw):
+            want = signer.tag(self.topic, stamp, (), data)
+            if not hmac.compare_digest(label[len(TAG_PREFIX) + _STAMP_DIGITS + 1:], want):
+                raise _unauthenticated(self.topic, 'a Float64MultiArray with a wrong tag')
+            if raw is not None:
+                signer.remember(self.topic, raw)
         self._check_stamp(stamp)
         return stamp
 
@@ -351,18 +399,19 @@ class NodeAuth:
 
     # -- hooks for the nodes' callbacks ----------------------------------------------------
     def check_array(self, v: Verifier, labels: Sequence[str], data: Any,
-                    expected: Sequence[str]) -> int | None:
+                    expected: Sequence[str], raw: Any = None) -> int | None:
         """:meth:`Verifier.check_array`, naming the topic's outsiders on a rejection."""
         try:
-            return v.check_array(labels, data)
+            return v.check_array(labels, data, raw)
         except BadInputError:
             self.name_outsiders(v.topic, expected)
             raise
 
-    def check_joint_state(self, v: Verifier, msg: Any, expected: Sequence[str]) -> bool:
+    def check_joint_state(self, v: Verifier, msg: Any, expected: Sequence[str],
+                          data: Any = None) -> bool:
         """:meth:`Verifier.check_joint_state`, naming the topic's outsiders on a rejection."""
         try:
-            return v.check_joint_state(msg)
+            return v.check_joint_state(msg, data)
         except BadInputError:
             self.name_outsiders(v.topic, expected)
             raise
@@ -370,12 +419,16 @@ class NodeAuth:
     def tag_joint_state(self, topic: str, writer: Any, stamp_ns: int) -> None:
         """Tag the JointState just written by ``writer`` (a :class:`~.convert.JointStateWriter`)
         for ``topic``; nothing without a key."""
-        if self.signer is not None:
-            writer.set_frame_id(self.signer.frame_id(topic, stamp_ns, writer.msg.name,
-                                                     *writer.arrays()))
+        signer = self.signer
+        if signer is not None:
+            writer.set_frame_id(signer.frame_id(topic, stamp_ns, writer.names,
+                                                *writer.arrays()))
+            signer.remember(topic, writer.serialized())  # what the publish sends
 
     def tag_array(self, topic: str, writer: Any, stamp_ns: int) -> None:
         """Tag the Float64MultiArray just written by ``writer`` (a
         :class:`~.convert.Float64ArrayWriter`) as the sample at ``stamp_ns``."""
-        if self.signer is not None:
-            writer.set_label(self.signer.label(topic, stamp_ns, writer.values))
+        signer = self.signer
+        if signer is not None:
+            writer.set_label(signer.label(topic, stamp_ns, writer.values))
+            signer.remember(topic, writer.serialized())  # what the publish sends

@@ -70,7 +70,7 @@ class RigNode(DiagnosedNode):
         :raises BadInputError: for a message that fails a check (nothing is accepted).
         """
         msg = parse_joint_state(data)
-        self.auth.check_joint_state(verifier, msg, senders)
+        self.auth.check_joint_state(verifier, msg, senders, data)
         q, qd, effort = reader.read(msg)
         stamp = msg.stamp_ns
         self.check_stamp(stamps, stamp)

@@ -39,13 +39,17 @@ from ..bag.codec import (
 from ..bag.errors import BadInputError
 from ..core.validation import FloatArray
 
+#: what a writer takes: an array, or the core's component form (a tuple of floats)
+Values = FloatArray | Sequence[float]
+
 # The raw subscriptions' parsers live in the CDR codec (bag/codec.py); they are re-exported
 # here so a node imports every message converter from one place.
 __all__ = [
     'MAX_ABS', 'MAX_SEQ', 'REASONS', 'BadInputError', 'Float64ArrayWriter', 'JointStateReader',
-    'JointStateWriter', 'RawJointState', 'StampCheck', 'as_float_array', 'check_finite',
-    'clock_ns_from_cdr', 'finite_or_none', 'parse_float64_array', 'parse_float64_multiarray',
-    'parse_joint_state', 'stamp_to_ns', 'vector', 'wire_form',
+    'JointStateWriter', 'RawJointState', 'StampCheck', 'Values', 'as_float_array', 'check_finite',
+    'clock_ns_from_cdr', 'components', 'finite_or_none', 'parse_float64_array',
+    'parse_float64_multiarray', 'parse_joint_state', 'stamp_to_ns', 'sum_sq', 'vector',
+    'wire_form',
 ]
 
 #: the reasons a message is rejected; each is a diagnostics key suffix.
@@ -115,6 +119,29 @@ def vector(data: Any, n: int, field: str = 'data') -> FloatArray:
                        f'{field}: expected {n} values, got {a.shape[0]} ({_short(a.tolist())})')
     check_finite(a, field)
     return a.copy()
+
+
+def components(data: Any, n: int, field: str = 'data') -> tuple[float, ...]:
+    """:func:`vector` in the core's component form (a tuple of floats, core/linalg.py), for
+    a node that calls a ``*_c`` method straight.
+
+    :raises BadInputError: ``wrong_type``, ``wrong_length`` or ``non_finite``.
+    """
+    a = as_float_array(data, field)
+    if a.shape[0] != n:
+        raise BadInputError(field, 'wrong_length',
+                            f'{field}: expected {n} values, got {a.shape[0]} '
+                            f'({_short(a.tolist())})')
+    values = a.tolist()
+    if not sum(map(abs, values)) <= MAX_ABS:  # the fast accept of check_finite
+        check_finite(a, field)
+    return tuple(values)
+
+
+def sum_sq(*parts: Values) -> float:
+    """``Σ x²`` over the components of ``parts``: not finite when any is NaN or ±Inf (or
+    their squares overflow), the nodes' divergence test on their state and outputs."""
+    return sum([x * x for p in parts for x in p])
 
 
 def stamp_to_ns(stamp: Any, field: str = 'header.stamp') -> int:
@@ -318,19 +345,30 @@ class _Wire:
         return bytes(buf)
 
 
-#: the live writers by the id of their message, for :func:`wire_form`
-_WRITERS: weakref.WeakValueDictionary[int, Any] = weakref.WeakValueDictionary()
+#: the live writers (weak references) by the id of their message, for :func:`wire_form`
+#: (a plain dict: a WeakValueDictionary lookup costs a Python call per publish)
+_WRITERS: dict[int, weakref.ref[Any]] = {}
 
 
 def _register(writer: Any) -> None:
-    _WRITERS[id(writer.msg)] = writer
+    key = id(writer.msg)
+    _WRITERS[key] = ref = weakref.ref(writer)
+    weakref.finalize(writer, _forget, key, ref)
+
+
+def _forget(key: int, ref: weakref.ref[Any]) -> None:
+    if _WRITERS.get(key) is ref:
+        del _WRITERS[key]
 
 
 def wire_form(msg: Any) -> Any:
     """What to hand ``Publisher.publish`` for ``msg``: a writer's message as its serialized
     bytes (rclpy publishes ``bytes`` as they are, skipping the conversion of the message
     object: ~10 us of a ~25 us JointState publish here), any other message unchanged."""
-    w = _WRITERS.get(id(msg))
+    if type(msg) is bytes:
+        return msg
+    ref = _WRITERS.get(id(msg))
+    w = None if ref is None else ref()
     if w is None or w.msg is not msg:
         return msg
     return w.serialized()
@@ -347,6 +385,8 @@ class JointStateWriter:
     def __init__(self, msg_type: type, joints: Sequence[str],
                  fields: Sequence[str] = JointStateReader.FIELDS) -> None:
         n = len(joints)
+        #: the joint names, as the tag covers them (:mod:`.auth`)
+        self.names = tuple(joints)
         # check_fields=True makes the setters keep our array.array objects instead of copying.
         self.msg = msg_type(check_fields=True)
         self.msg.name = list(joints)
@@ -355,27 +395,32 @@ class JointStateWriter:
             buf, view = _buffer(n)
             setattr(self.msg, f, buf)
             self._views[f] = view
+        self._arrays = tuple(self._views.get(f, _EMPTY) for f in JointStateReader.FIELDS)
         self._stamp = self.msg.header.stamp
         self._stamp_ns = 0
         self._frame_id = b''
         self._wire: _Wire | None = None
+        self._filled: list[FloatArray] = []  # the views the wire's fields are filled from
+        self._bytes: bytes | None = None  # serialized() since the last change
         _register(self)
 
     def arrays(self) -> tuple[FloatArray, ...]:
         """``(position, velocity, effort)`` as written (an unfilled field is empty)."""
-        return tuple(self._views.get(f, _EMPTY) for f in JointStateReader.FIELDS)
+        return self._arrays
 
     def set_frame_id(self, frame_id: str) -> None:
         """``header.frame_id`` of the next publish (the rig's tag, :mod:`.auth`)."""
         self.msg.header.frame_id = frame_id
         self._frame_id = frame_id.encode()
+        self._bytes = None
 
-    def write(self, stamp_ns: int, position: FloatArray | None = None,
-              velocity: FloatArray | None = None, effort: FloatArray | None = None) -> Any:
+    def write(self, stamp_ns: int, position: Values | None = None,
+              velocity: Values | None = None, effort: Values | None = None) -> Any:
         """Fill the message and return it (the same object every call)."""
         st = self._stamp
         st.sec, st.nanosec = divmod(stamp_ns, _NS)
         self._stamp_ns = stamp_ns
+        self._bytes = None
         v = self._views
         if position is not None:
             v['position'][:] = position
@@ -388,13 +433,20 @@ class JointStateWriter:
     def serialized(self) -> bytes:
         """The message as written, serialized: the bytes ``serialize_message(self.msg)``
         gives, from a template of its layout (rebuilt when the frame id's length changes),
-        so that publishing it skips rclpy's message conversion (:func:`wire_form`)."""
+        so that publishing it skips rclpy's message conversion (:func:`wire_form`). Kept
+        until the next :meth:`write` or :meth:`set_frame_id` (the tag and the publish of
+        one message share it)."""
+        data = self._bytes
+        if data is not None:
+            return data
         fid = self._frame_id
         w = self._wire
         if w is None or w.free_len != len(fid):
             w = self._wire = _Wire(self.msg, 'joint_state',
                                    [f for f in JointStateReader.FIELDS if f in self._views])
-        return w.fill(self._stamp_ns, fid, [self._views[f] for f in w.fields])
+            self._filled = [self._views[f] for f in w.fields]
+        data = self._bytes = w.fill(self._stamp_ns, fid, self._filled)
+        return data
 
 
 class Float64ArrayWriter:
@@ -409,6 +461,7 @@ class Float64ArrayWriter:
             self._dim = dim_type(label='', size=n, stride=n)
         self._label: bytes | None = None  # None: no layout.dim entry yet
         self._wire: _Wire | None = None
+        self._bytes: bytes | None = None  # serialized() since the last change
         _register(self)
 
     @property
@@ -425,19 +478,25 @@ class Float64ArrayWriter:
         if not self.msg.layout.dim:
             self.msg.layout.dim = [self._dim]
         self._label = label.encode()
+        self._bytes = None
 
-    def write(self, values: FloatArray) -> Any:
+    def write(self, values: Values) -> Any:
         self._view[:] = values
+        self._bytes = None
         return self.msg
 
     def serialized(self) -> bytes:
         """The message as written, serialized (see :meth:`JointStateWriter.serialized`)."""
+        data = self._bytes
+        if data is not None:
+            return data
         label = self._label
         w = self._wire
         if w is None or w.free_len != (-1 if label is None else len(label)):
             w = self._wire = _Wire(self.msg, 'float64_array', ['data'],
                                    free=label is not None)
-        return w.fill(None, label, [self._view])
+        data = self._bytes = w.fill(None, label, (self._view,))
+        return data
 
 
 def finite_or_none(x: float) -> float | None:

@@ -21,6 +21,7 @@ nodes start their timers on it. An external driver needs none of it. The run las
 
 from __future__ import annotations
 
+import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -28,6 +29,7 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.serialization import serialize_message
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -163,6 +165,11 @@ class CoordinatorNode(Node):
         #: realtime: ROS time (ns) of scenario t = 0, once started
         self.start_ros_ns: int | None = None
         self._msg = Clock()
+        # /clock goes out as its serialized bytes (rclpy publishes bytes as they are): the
+        # 12-byte message written in place, no message conversion per step
+        raw = serialize_message(self._msg)
+        self._clock_wire = bytearray(raw[:12])
+        self._clock_stamp = struct.Struct('<iI' if raw[1] & 1 else '>iI')
         if self.lockstep:
             self._pub = self.create_publisher(Clock, topics.CLOCK.name, pub_qos(topics.CLOCK))
         else:
@@ -258,8 +265,8 @@ class CoordinatorNode(Node):
 
     # -- callbacks ---------------------------------------------------------------------------
     def _publish(self, stamp_ns: int) -> None:
-        self._msg.clock.sec, self._msg.clock.nanosec = divmod(stamp_ns, NS)
-        self._pub.publish(self._msg)
+        self._clock_stamp.pack_into(self._clock_wire, 4, *divmod(stamp_ns, NS))
+        self._pub.publish(bytes(self._clock_wire))
 
     def _on_estimate(self, _data: bytes) -> None:
         self.estimates += 1
@@ -277,7 +284,7 @@ class CoordinatorNode(Node):
         assert self._verifier is not None
         try:
             labels, values = parse_float64_multiarray(data)
-            stamp = self._verifier.check_array(labels, values)
+            stamp = self._verifier.check_array(labels, values, data)
         except BadInputError as exc:
             self.rejected[exc.reason] = self.rejected.get(exc.reason, 0) + 1
             return False

@@ -75,6 +75,10 @@ class DiagnosedNode(ClockedNode):
             return super().create_subscription(msg_type, topic, callback, *args, **kwargs)
         key = f'received.{topic}'
         counters[key] = 0
+        guarded_as = getattr(callback, 'guarded_as', None)
+        if guarded_as is not None:  # a guarded callback counts too: one call per message
+            return super().create_subscription(
+                msg_type, topic, self.guarded(*guarded_as, count=key), *args, **kwargs)
 
         def counted(*cb_args: Any) -> None:
             counters[key] += 1

@@ -91,7 +91,8 @@ class HumanForceNode(RigNode):
         if f.shape != (self.m,) or not np.isfinite(f).all():
             raise DivergenceError(f'human force profile gave {f.tolist()} at t = '
                                   f'{t} s: expected {self.m} finite values (N)')
-        self._pub.publish(self._out.write(f))
+        self._out.write(f)
+        self._pub.publish(self._out.serialized())
         self.published += 1
 
     def _on_master_state(self, data: bytes) -> None:

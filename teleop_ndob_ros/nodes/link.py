@@ -97,7 +97,7 @@ class LinkNode(RigNode):
     # -- the master side -----------------------------------------------------------------
     def _on_accel(self, data: bytes) -> None:
         labels, raw = parse_float64_multiarray(data)
-        stamp = self.auth.check_array(self._acc_auth, labels, raw, MASTERS)
+        stamp = self.auth.check_array(self._acc_auth, labels, raw, MASTERS, data)
         count = self._acc_count
         self._acc_count += 1  # counted even if invalid: pairing is by arrival index
         qdd = vector(raw, self.n, 'data')
@@ -112,7 +112,7 @@ class LinkNode(RigNode):
         count = self._state_count
         self._state_count += 1
         try:
-            self.auth.check_joint_state(self._state_auth, msg, MASTERS)
+            self.auth.check_joint_state(self._state_auth, msg, MASTERS, data)
         except Exception:
             self._state_count -= 1  # an outsider's message is not the rig's k-th
             raise

@@ -105,7 +105,7 @@ class LinkedMasterInput:
             self._acc[count] = None  # reordered: paired, counted, not used
             self._pair(count)
             return
-        stamp = self.node.auth.check_array(self._acc_auth, labels, raw, LINKS)
+        stamp = self.node.auth.check_array(self._acc_auth, labels, raw, LINKS, data)
         self._acc_count += 1
         self._acc[count] = vector(raw, self.n, 'data')
         self._acc_auth.accept(stamp)
@@ -122,7 +122,7 @@ class LinkedMasterInput:
             self._states[count] = None
             self._pair(count)
             return
-        self.node.auth.check_joint_state(self._state_auth, msg, LINKS)
+        self.node.auth.check_joint_state(self._state_auth, msg, LINKS, data)
         q, qd, _ = self._reader.read(msg)
         assert q is not None and qd is not None
         self._state_count += 1
@@ -147,7 +147,7 @@ class LinkedMasterInput:
 
     def _on_marker(self, data: bytes) -> None:
         labels, raw = parse_float64_multiarray(data)
-        stamp = self.node.auth.check_array(self._marker_auth, labels, raw, LINKS)
+        stamp = self.node.auth.check_array(self._marker_auth, labels, raw, LINKS, data)
         count = vector(raw, 1, 'data')[0]
         self._marker_auth.accept(stamp)
         if stamp is None:  # no key: the step is the newest /clock's

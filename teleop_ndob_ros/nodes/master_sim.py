@@ -60,9 +60,11 @@ from .convert import (
     JointStateReader,
     JointStateWriter,
     StampCheck,
+    Values,
     parse_float64_array,
     parse_float64_multiarray,
     parse_joint_state,
+    sum_sq,
     vector,
 )
 from .parameters import declare_params
@@ -186,7 +188,7 @@ class MasterSimNode(RigNode):
 
     def _on_felt(self, data: bytes) -> None:
         labels, raw = parse_float64_multiarray(data)
-        stamp = self.auth.check_array(self._felt_auth, labels, raw, HUMANS)
+        stamp = self.auth.check_array(self._felt_auth, labels, raw, HUMANS, data)
         felt = vector(raw, self.n, 'data')
         self._felt_auth.accept(stamp)
         # untagged (no run key): the sample just published, the one it answers
@@ -204,7 +206,7 @@ class MasterSimNode(RigNode):
             return
         self._fb_pending = None
         self._apply_feedback(k)
-        self._publish_accel(stamp, self.arm.acceleration(t, force), t)
+        self._publish_accel(stamp, self.arm.acceleration_c(t, tuple(force.tolist())), t)
         self.step_done()
 
     def _apply_feedback(self, k: int, now_ns: int | None = None) -> None:
@@ -275,12 +277,13 @@ class MasterSimNode(RigNode):
         if self.phase == 'homing':
             self._home_step(t, self.stamp_of(k))
         else:
+            fc = tuple(force.tolist())  # component form (core/linalg.py): what arm.step uses
             if self.k is not None and self._force_prev is not None:
-                h_s = self.grid.t_of(k - self.k)
-                self.arm.step(self.t_of(self.k), self._force_prev, h_s, force)
+                self.arm.step_c(self.t_of(self.k), tuple(self._force_prev.tolist()),
+                                self.grid.t_of(k - self.k), fc)
             if self.bilateral is not None:  # the state now, the acceleration with sample
                 stamp = self.stamp_of(k)    # k's torques (_try_feedback)
-                self._publish_state_only(stamp, self.arm.input_torque(force), t)
+                self._publish_state_only(stamp, self.arm.input_torque_c(fc), t)
                 self._fb_pending = (k, t, stamp, force)
                 self._try_feedback()
             else:
@@ -333,31 +336,30 @@ class MasterSimNode(RigNode):
             self.get_logger().info(f'homing done at t = {t:.3f} s: tele-operation starts')  # type: ignore[no-untyped-call]
 
     def _publish(self, t: float, stamp_ns: int, force: np.ndarray) -> None:
-        qdd = self.arm.acceleration(t, force)
-        self._publish_state(stamp_ns, qdd, self.arm.input_torque(force), t)
+        fc = tuple(force.tolist())  # component form (core/linalg.py), as the array API does
+        qdd = self.arm.acceleration_c(t, fc)
+        self._publish_state(stamp_ns, qdd, self.arm.input_torque_c(fc), t)
 
-    def _publish_state(self, stamp_ns: int, qdd: np.ndarray, effort: np.ndarray,
-                       t: float) -> None:
+    def _publish_state(self, stamp_ns: int, qdd: Values, effort: Values, t: float) -> None:
         self._publish_accel(stamp_ns, qdd, t)
         self._publish_state_only(stamp_ns, effort, t)
 
-    def _publish_accel(self, stamp_ns: int, qdd: np.ndarray, t: float) -> None:
-        x = self.arm.x
-        if not math.isfinite(float(x @ x + qdd @ qdd)):  # NaN/inf (or overflow) anywhere
-            raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: x = '
-                                  f'{self.arm.x.tolist()}, qdd = {qdd.tolist()}')
-        acc = self._acc_out.write(qdd)
+    def _publish_accel(self, stamp_ns: int, qdd: Values, t: float) -> None:
+        xc = self.arm.xc
+        if not math.isfinite(sum_sq(xc, qdd)):  # NaN/inf (or overflow) anywhere
+            raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: '
+                                  f'x = {list(xc)}, qdd = {list(qdd)}')
+        self._acc_out.write(qdd)
         self.auth.tag_array(topics.MASTER_ACCEL.name, self._acc_out, stamp_ns)
-        self._acc_pub.publish(acc)
+        self._acc_pub.publish(self._acc_out.serialized())
 
-    def _publish_state_only(self, stamp_ns: int, effort: np.ndarray, t: float) -> None:
-        x = self.arm.x
-        if not math.isfinite(float(x @ x)):
-            raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: x = '
-                                  f'{self.arm.x.tolist()}')
-        state = self._state_out.write(stamp_ns, self.arm.q, self.arm.qd, effort)
+    def _publish_state_only(self, stamp_ns: int, effort: Values, t: float) -> None:
+        xc, n = self.arm.xc, self.n
+        if not math.isfinite(sum_sq(xc)):
+            raise DivergenceError(f'master state went non-finite at t = {t:.6f} s: x = {xc}')
+        self._state_out.write(stamp_ns, xc[:n], xc[n:], effort)
         self.auth.tag_joint_state(topics.MASTER_STATE.name, self._state_out, stamp_ns)
-        self._state_pub.publish(state)
+        self._state_pub.publish(self._state_out.serialized())
         self.last_ns = stamp_ns
         self.published += 1
 

@@ -39,7 +39,7 @@ from ..params import NdobParams, ParamError
 from ..scenario import matrix, node_model
 from .auth import NodeAuth
 from .base import RigNode, run_node
-from .convert import JointStateReader, JointStateWriter, StampCheck
+from .convert import JointStateReader, JointStateWriter, StampCheck, sum_sq
 from .qos import pub_qos
 
 #: the rig's node that publishes the slave state (an external driver's is exempt).
@@ -78,7 +78,7 @@ class NdobNode(RigNode):
         self._ndob = ndob
         self.gap_ns = int(round(p.gap_timeout_s * 1e9))
         self._max_sq = p.max_estimate_Nm ** 2
-        self.d_hat: np.ndarray | None = None
+        self.d_hat: tuple[float, ...] | None = None  # components (core/linalg.py)
         self.last_stamp_ns: int | None = None  # the sample the estimate belongs to
         self._q: np.ndarray | None = None
         self._qd: np.ndarray | None = None
@@ -114,33 +114,36 @@ class NdobNode(RigNode):
 
     def _process(self, stamp: int, q: np.ndarray, qd: np.ndarray, effort: np.ndarray) -> None:
         obs = self.observer
+        # the component form straight (core/linalg.py), as the array API converts
+        qc, qdc = tuple(q.tolist()), tuple(qd.tolist())
         if not obs.initialized or self.last_stamp_ns is None:
-            d_hat = obs.reset(q, qd)
+            d_hat = obs.reset_c(qc, qdc)
         elif stamp - self.last_stamp_ns > self.gap_ns:
             gap = (stamp - self.last_stamp_ns) / 1e9
-            d_hat = obs.reset(q, qd, True)  # every observer from its own last estimate
+            d_hat = obs.reset_c(qc, qdc, True)  # every observer from its own last estimate
             self.resets += 1
             self.warn_throttled(('observer', 'gap'),
                                 f'{gap:.6f} s since the previous slave sample (> gap_timeout_s '
                                 f'= {self.params.gap_timeout_s} s): observer restarted from '
                                 f'the current state, estimate kept')
         else:
-            d_hat = obs.update(q, qd, effort, (stamp - self.last_stamp_ns) / 1e9)
-        estimates = {k: np.array(v, dtype=float) for k, v in obs.last.items()}
+            d_hat = obs.update_c(qc, qdc, tuple(effort.tolist()),
+                                 (stamp - self.last_stamp_ns) / 1e9)
+        estimates = obs.last
         for name, est in estimates.items():
-            sq = float(est @ est)  # NaN and inf propagate: one test covers both
+            sq = sum_sq(est)  # NaN and inf propagate: one test covers both
             if not sq <= self._max_sq:
                 raise DivergenceError(
-                    f'disturbance estimate ({name}) {est.tolist()} N m at t = '
+                    f'disturbance estimate ({name}) {list(est)} N m at t = '
                     f'{self.t_of_stamp(stamp):.6f} s is non-finite or beyond '
                     f'max_estimate_Nm = {self.params.max_estimate_Nm}')
         self.d_hat = d_hat
         self.last_stamp_ns = stamp
         self._q, self._qd = q, qd
         for topic, pub, out, which in self._outs:
-            msg = out.write(stamp, effort=estimates[which])
+            out.write(stamp, effort=estimates[which])
             self.auth.tag_joint_state(topic, out, stamp)
-            pub.publish(msg)
+            pub.publish(out.serialized())
 
     def check_live_params(self, values: dict[str, Any]) -> None:
         if 'L' in values:

@@ -51,9 +51,19 @@ class SafeNode(LiveParameters):
         self.counters: dict[str, int] = {}
         self._warned: dict[tuple[str, str], tuple[float, int]] = {}
 
-    def guarded(self, topic: str, fn: Callable[..., None]) -> Callable[..., None]:
-        """``fn`` wrapped so that no exception reaches the executor (see module docstring)."""
+    def guarded(self, topic: str, fn: Callable[..., None], *, count: str | None = None
+                ) -> Callable[..., None]:
+        """``fn`` wrapped so that no exception reaches the executor (see module docstring).
+
+        :param count: a key of :attr:`counters` to increment on every call, fatal or not
+            (the traffic counter of a subscription, :mod:`.diagnostics`: one wrapper per
+            message, not two).
+        """
+        counters = self.counters
+
         def callback(*args: Any) -> None:
+            if count is not None:
+                counters[count] += 1
             if self.fatal_error is not None:
                 return
             try:
@@ -67,6 +77,7 @@ class SafeNode(LiveParameters):
                 self.warn_throttled((topic, 'exception'),
                                     f'{topic}: callback failed: {type(exc).__name__}: {exc}',
                                     error=True)
+        callback.guarded_as = (topic, fn)  # type: ignore[attr-defined]
         return callback
 
     def check_stamp(self, check: StampCheck, stamp_ns: int) -> None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from typing import Any
 
 import numpy as np
 from sensor_msgs.msg import JointState
@@ -29,13 +30,22 @@ from std_msgs.msg import Float64MultiArray
 
 from .. import topics
 from ..core.errors import DivergenceError
+from ..core.linalg import clip_c
 from ..core.plant import SimulatedArm
 from ..core.simulation import saturate
 from ..params import SlaveSimParams
 from ..scenario import build_disturbance, node_model
 from .auth import NodeAuth
 from .base import RigNode, run_node
-from .convert import BadInputError, JointStateWriter, parse_float64_multiarray, vector
+from .convert import (
+    BadInputError,
+    JointStateWriter,
+    Values,
+    components,
+    parse_float64_multiarray,
+    sum_sq,
+    vector,
+)
 from .qos import pub_qos
 
 #: the rig's node that publishes commands.
@@ -61,10 +71,12 @@ class SlaveSimNode(RigNode):
                                 substeps=p.substeps, disturbance=self.disturbance)
         n = self.n = self.arm.n
         self.torque_limit = np.array(p.torque_limit_Nm, dtype=float)
+        self._limit_c = tuple(self.torque_limit.tolist())
         self.damping = np.array(p.watchdog_damping_Nms_per_rad, dtype=float)
         self.timeout_ns = int(round(p.command_timeout_s * 1e9))
         self.k: int | None = None  # the sample last published
-        self.tau_held = np.zeros(n)  # torque applied over the current period
+        #: torque applied over the current period (lockstep: component form)
+        self.tau_held: Any = np.zeros(n)
         self._cmd: np.ndarray | None = None
         self._cmd_arrival_ns = 0
         self.watchdog_active = False
@@ -88,19 +100,22 @@ class SlaveSimNode(RigNode):
         self._publish_at(self.stamp_of(k), self.t_of(k), effort)
         self.k = k
 
-    def _publish_at(self, stamp: int, t: float, effort: np.ndarray) -> None:
-        x = self.arm.x
-        if not math.isfinite(float(x @ x)):  # NaN/inf (or overflow) anywhere
+    def _publish_at(self, stamp: int, t: float, effort: Values) -> None:
+        # the component form straight (core/linalg.py): what the array API converts to
+        xc, n = self.arm.xc, self.n
+        if not math.isfinite(sum_sq(xc)):  # NaN/inf (or overflow) anywhere
             raise DivergenceError(f'slave state went non-finite at t = {t:.6f} s: '
-                                  f'x = {x.tolist()}')
-        d = self.arm.disturbance_now(t)  # d(t, q): an end-effector wrench depends on q
-        if not math.isfinite(float(d @ d)):
-            raise DivergenceError(f'disturbance profile gave {d.tolist()} N m at t = '
+                                  f'x = {list(xc)}')
+        d = self.arm.disturbance_now_c(t)  # d(t, q): an end-effector wrench depends on q
+        if not math.isfinite(sum_sq(d)):
+            raise DivergenceError(f'disturbance profile gave {list(d)} N m at t = '
                                   f'{t:.6f} s: expected finite values')
-        msg = self._state_out.write(stamp, self.arm.q, self.arm.qd, effort)
-        self.auth.tag_joint_state(topics.SLAVE_STATE.name, self._state_out, stamp)
-        self._state_pub.publish(msg)
-        self._dist_pub.publish(self._dist_out.write(stamp, effort=d))
+        out = self._state_out
+        out.write(stamp, xc[:n], xc[n:], effort)
+        self.auth.tag_joint_state(topics.SLAVE_STATE.name, out, stamp)
+        self._state_pub.publish(out.serialized())
+        self._dist_out.write(stamp, effort=d)
+        self._dist_pub.publish(self._dist_out.serialized())
 
     # -- lockstep ------------------------------------------------------------------------
     def on_clock_step(self, k: int) -> None:
@@ -110,21 +125,23 @@ class SlaveSimNode(RigNode):
     def _on_command(self, data: bytes) -> None:
         # The command is in `joints` order, the order this node works in: no reordering.
         labels, raw = parse_float64_multiarray(data)
-        stamp = self.auth.check_array(self._cmd_auth, labels, raw, COMMANDERS)
-        tau = vector(raw, self.n, 'data')
-        self._cmd_auth.accept(stamp)
+        stamp = self.auth.check_array(self._cmd_auth, labels, raw, COMMANDERS, data)
         if not self.lockstep:
-            self._cmd = tau
+            self._cmd = vector(raw, self.n, 'data')
+            self._cmd_auth.accept(stamp)
             self._cmd_arrival_ns = time.monotonic_ns()
             return
+        tau = components(raw, self.n, 'data')
+        self._cmd_auth.accept(stamp)
         k = self.k
         if k is None:
             raise BadInputError('data', 'not_started',
                            'data: a command before the first state (sample 0) was published')
         if k >= self.n_steps:
             return  # the run is complete: the last command is not applied
-        self.tau_held = saturate(tau, self.torque_limit)
-        self.arm.step(self.t_of(k), self.tau_held, self.h_s)
+        # saturate and step in component form (what saturate and arm.step compute)
+        self.tau_held = clip_c(tau, self._limit_c)
+        self.arm.step_c(self.t_of(k), self.tau_held, self.h_s)
         self.commands_applied += 1
         self._publish(k + 1, self.tau_held)
         self.step_done()

@@ -50,6 +50,7 @@ from .convert import (
     StampCheck,
     parse_float64_multiarray,
     parse_joint_state,
+    sum_sq,
     vector,
 )
 from .master_link import LinkedMasterInput
@@ -163,7 +164,7 @@ class TtcNode(RigNode):
     def _on_master_accel(self, data: bytes) -> None:
         labels, raw = parse_float64_multiarray(data)
         # an outsider's message is not counted: it is not the rig's k-th
-        stamp = self.auth.check_array(self._acc_auth, labels, raw, MASTERS)
+        stamp = self.auth.check_array(self._acc_auth, labels, raw, MASTERS, data)
         count = self._acc_received
         self._acc_received += 1  # counted even if invalid: pairing is by arrival index
         qdd = vector(raw, self.n, 'data')
@@ -181,7 +182,7 @@ class TtcNode(RigNode):
         self._master_received += 1  # counted even if invalid: pairing is by arrival index
         msg = parse_joint_state(data)
         try:
-            self.auth.check_joint_state(self._master_auth, msg, MASTERS)
+            self.auth.check_joint_state(self._master_auth, msg, MASTERS, data)
         except BadInputError:
             self._master_received -= 1  # an outsider's message is not the rig's k-th
             raise
@@ -293,13 +294,18 @@ class TtcNode(RigNode):
         """Compute and publish ``τ``, tagged with the slave sample's stamp (the lockstep
         step; in realtime one command per slave sample, so the tags' stamps increase)."""
         assert s.b is not None and m.b is not None  # states carry (q, q̇)
-        tau = self.controller.torque(s.a, s.b, m.a, m.b, qdd_m, d_hat)
-        if not math.isfinite(float(tau @ tau)):
-            raise DivergenceError(f'torque {tau.tolist()} N m at t = '
+        # the component form straight (core/linalg.py), as controller.torque converts
+        tau = self.controller.torque_c(
+            tuple(s.a.tolist()), tuple(s.b.tolist()), tuple(m.a.tolist()),
+            tuple(m.b.tolist()), tuple(np.asarray(qdd_m, dtype=float).tolist()),
+            None if d_hat is None else tuple(d_hat.tolist()))
+        if not math.isfinite(sum_sq(tau)):
+            raise DivergenceError(f'torque {list(tau)} N m at t = '
                                   f'{self.t_of_stamp(s.stamp):.6f} s is not finite')
-        msg = self._out.write(tau)
-        self.auth.tag_array(topics.SLAVE_COMMAND.name, self._out, s.stamp)
-        self._pub.publish(msg)
+        out = self._out
+        out.write(tau)
+        self.auth.tag_array(topics.SLAVE_COMMAND.name, out, s.stamp)
+        self._pub.publish(out.serialized())
         self._last_command_stamp = s.stamp
         self.commands += 1
         if not self.commanding:

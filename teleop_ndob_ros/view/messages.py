@@ -85,10 +85,28 @@ def string_message(text: str) -> bytes:
 
 def joint_state_message(stamp_ns: int, names: Sequence[str], position: FloatArray,
                         velocity: FloatArray) -> bytes:
-    return serialize(typestore().types[JOINT_STATE_TYPE](
-        header=_header(stamp_ns, ''), name=list(names),
-        position=np.asarray(position, dtype=np.float64),
-        velocity=np.asarray(velocity, dtype=np.float64), effort=np.zeros(0)))
+    """A serialized ``JointState`` (no frame id, no effort): rosbags' bytes for the first
+    message of ``names``, then that message's template with the stamp and the two arrays
+    written in place (the tracking error, every slave sample: ~40 us through rosbags, a
+    few us from the template)."""
+    buf, (pos, vel) = _joint_state_template(tuple(names), len(position))
+    out = bytearray(buf)
+    _STAMP.pack_into(out, 4, *divmod(stamp_ns, _NS))
+    n = len(position)
+    np.frombuffer(out, dtype='<f8', count=n, offset=pos)[:] = position
+    np.frombuffer(out, dtype='<f8', count=n, offset=vel)[:] = velocity
+    return bytes(out)
+
+
+@cache
+def _joint_state_template(names: tuple[str, ...], n: int) -> tuple[bytes, tuple[int, int]]:
+    from ..bag.codec import variable_spans
+
+    raw = serialize(typestore().types[JOINT_STATE_TYPE](
+        header=_header(0, ''), name=list(names), position=np.zeros(n),
+        velocity=np.zeros(n), effort=np.zeros(0)))
+    _free, arrays, _end = variable_spans(raw, 'joint_state')
+    return raw, (arrays[0][0], arrays[1][0])
 
 
 def _arrow(stamp_ns: int, frame: str, ns: str, ident: int, end: FloatArray,

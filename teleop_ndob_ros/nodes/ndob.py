@@ -78,7 +78,7 @@ class NdobNode(RigNode):
         self._ndob = ndob
         self.gap_ns = int(round(p.gap_timeout_s * 1e9))
         self._max_sq = p.max_estimate_Nm ** 2
-        self.d_hat: tuple[float, ...] | None = None  # components (core/linalg.py)
+        self.d_hat: np.ndarray | None = None
         self.last_stamp_ns: int | None = None  # the sample the estimate belongs to
         self._q: np.ndarray | None = None
         self._qd: np.ndarray | None = None
@@ -137,7 +137,7 @@ class NdobNode(RigNode):
                     f'disturbance estimate ({name}) {list(est)} N m at t = '
                     f'{self.t_of_stamp(stamp):.6f} s is non-finite or beyond '
                     f'max_estimate_Nm = {self.params.max_estimate_Nm}')
-        self.d_hat = d_hat
+        self.d_hat = np.array(d_hat, dtype=float)
         self.last_stamp_ns = stamp
         self._q, self._qd = q, qd
         for topic, pub, out, which in self._outs:

@@ -116,6 +116,37 @@ def test_a_tagged_command_carries_its_stamp_and_a_replay_is_refused(signer: auth
     assert auth.Verifier(None, CMD).check_array([], data) is None  # no key: no check
 
 
+def test_a_message_the_process_tagged_is_known_and_nothing_else_is(signer: auth.Signer,
+                                                                   key_file: Path) -> None:
+    # The bytes a publisher tagged are accepted without a second MAC by every receiver of the
+    # key in the process; a changed byte, another topic or another key still face the MAC.
+    topic = topics.SLAVE_STATE.name
+    w = JointStateWriter(JointState, J)
+    w.write(1_000_000, np.array([0.1, 0.2]), np.zeros(2), np.ones(2))
+    w.set_frame_id(signer.frame_id(topic, 1_000_000, J, *w.arrays()))
+    data = w.serialized()
+    signer.remember(topic, data)  # what NodeAuth.tag_joint_state does before the publish
+    same_key = auth.Signer(auth.read_key_file(key_file))  # another node's, same run key
+    assert same_key.known(topic, data) and same_key.known(topic, data + bytes(4))
+    assert not same_key.known(topics.DISTURBANCE_ESTIMATE.name, data)
+    v = auth.Verifier(same_key, topic)
+    assert v.check_joint_state(parse_joint_state(data), data)
+    tampered = bytearray(data)
+    tampered[-1] ^= 0x01
+    assert not same_key.known(topic, bytes(tampered))
+    with pytest.raises(BadInputError, match='wrong tag'):
+        v.check_joint_state(parse_joint_state(bytes(tampered)), bytes(tampered))
+    v.accept(1_000_000)
+    with pytest.raises(BadInputError, match='a replay'):  # known bytes, an old stamp
+        v.check_joint_state(parse_joint_state(data), data)
+    other_dir = key_file.parent / 'other-key'
+    other_dir.mkdir()
+    other = auth.Signer(auth.read_key_file(auth.new_key_file(other_dir)))
+    assert not other.known(topic, data)
+    with pytest.raises(BadInputError, match='wrong tag'):
+        auth.Verifier(other, topic).check_joint_state(parse_joint_state(data), data)
+
+
 def test_the_bag_decoder_reads_tagged_messages_in_columns(signer: auth.Signer) -> None:
     def columns(msgs: list[bytes], kind: str) -> Any:
         buf = np.frombuffer(b''.join(msgs), dtype=np.uint8)

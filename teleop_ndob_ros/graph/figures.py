@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +24,11 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
       tick);
     * ``period_p99_us`` / ``jitter_p99_us``: p99 of the interval between slave samples as
       received by the recorder, and of its deviation from the period;
-    * ``missed_deadlines`` / ``missed_pct``: sample periods with no slave sample (an interval
-      of m periods between two stamps, rounded, misses m - 1);
+    * ``missed_deadlines`` / ``missed_pct``: periods of the slave's timer with no slave
+      sample (:func:`grid_periods`: each sample in the period of the timer's grid it came
+      in; a tick late within its own period is no miss, one later than its period is);
+    * ``late_pct``: samples more than half a period after the start of their period (the
+      jitter a miss count does not show; before, each of them was counted as a miss);
     * ``latency_p50_us`` / ``latency_p99_us``: state -> command latency: for each command,
       the time since the newest slave sample arrived (both as received by the recorder; the
       path runs through NDOB and TTC, each on its own timer);
@@ -53,16 +57,16 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
         iv = np.diff(t)
         out['period_p99_us'] = float(np.percentile(iv, 99) / 1e3)
         out['jitter_p99_us'] = float(np.percentile(np.abs(iv - period_ns), 99) / 1e3)
-        gaps = (np.diff(state.stamp_ns) + period_ns // 2) // period_ns - 1
-        missed = int(gaps[gaps > 0].sum())
+        grid = grid_periods(state.stamp_ns, period_ns)
+        missed = grid.missed
         lost = max(0, published - t.size) if published is not None else 0
         if lost and span > 0 and published is not None:
             out['achieved_hz'] = float((published - 1) / span)
             missed = max(0, missed - lost)
         out['recorder_lost'] = lost
         out['missed_deadlines'] = missed
-        periods = (int(state.stamp_ns[-1] - state.stamp_ns[0]) + period_ns // 2) // period_ns
-        out['missed_pct'] = float(100.0 * missed / max(1, periods))
+        out['missed_pct'] = float(100.0 * missed / max(1, grid.periods))
+        out['late_pct'] = float(100.0 * grid.late / max(1, t.size))
     else:
         out.update(achieved_hz=None, period_p99_us=None, jitter_p99_us=None,
                    missed_deadlines=None, missed_pct=None)
@@ -78,6 +82,46 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
     out['commands'] = int(cmd_t.size)
     out['nodes'] = diagnostics
     return out
+
+
+@dataclass(frozen=True)
+class GridPeriods:
+    """The periods a timer's samples fall in (:func:`grid_periods`).
+
+    :param periods: periods from the first sample's to the last's.
+    :param missed: periods of those with no sample.
+    :param late: samples more than half a period after the start of their period.
+    """
+
+    periods: int
+    missed: int
+    late: int
+
+
+def grid_periods(stamps_ns: Any, period_ns: int) -> GridPeriods:
+    """The missed periods of a timer from its samples' stamps.
+
+    A timer's ticks fall on a fixed grid (rcl keeps ``next_call_time`` on multiples of the
+    period and skips the periods a late tick overran), each tick late by its latency, never
+    early. The grid's phase is where the ticks' phases (stamp mod period) begin after their
+    widest empty arc: the least late ticks. Each sample is in the period it came in; a
+    period with none is missed. Rounding the interval between two stamps instead counted a
+    tick late by more than half a period as a miss even when every period had its sample
+    (at 1 kHz: every tick 0.5 ms late).
+
+    :param stamps_ns: (N,) int ns, increasing.
+    """
+    st = np.asarray(stamps_ns, dtype=np.int64)
+    if st.size < 2:
+        return GridPeriods(periods=int(st.size), missed=0, late=0)
+    rel = st - st[0]
+    phase = np.sort(rel % period_ns)
+    arcs = np.diff(np.concatenate([phase, phase[:1] + period_ns]))
+    origin = int(phase[(int(np.argmax(arcs)) + 1) % phase.size])
+    slot = (rel - origin) // period_ns
+    periods = int(slot[-1] - slot[0] + 1)
+    late = int(np.count_nonzero((rel - origin) % period_ns > period_ns // 2))
+    return GridPeriods(periods=periods, missed=periods - int(np.unique(slot).size), late=late)
 
 
 _DIAG_KEYS = ('ticks', 'period_p99_us', 'jitter_p99_us', 'missed_deadlines',

@@ -184,12 +184,16 @@ class GraphRun:
         if not self.lockstep and self.result.slave == 'external':
             self.progress.say('the master starts at the first slave/joint_states '
                               'sample; nothing is commanded before it')
+        if not self.lockstep:
+            self._ready_for_realtime()
         cpu0 = self._cpu_now()
-        if self.replay is not None and not self.lockstep:
-            self.replay.start()
-        self.slave_watch.start_ns = time.time_ns()
         self.coord.start()
-        self.go_ns.append(time.time_ns())
+        if self.replay is not None and not self.lockstep:
+            self._start_replay()
+        # realtime: the run starts at the published start time (REALTIME_START_LEAD_S on)
+        go = self.coord.start_ros_ns if self.coord.start_ros_ns is not None else time.time_ns()
+        self.slave_watch.start_ns = go
+        self.go_ns.append(go)
         if self.options.on_started is not None:
             self.options.on_started({'domain_id': self.result.domain_id,
                                      'params_file': str(self.plan.params_file),
@@ -221,6 +225,8 @@ class GraphRun:
     def _start_runner_nodes(self, ctx: Any) -> None:
         """The recorder, the coordinator and a master replay: in the runner's executor."""
         from ..nodes.recorder import (
+            REALTIME_TAKE_COALESCE_S,
+            TAKE_COALESCE_S,
             RecordedTopic,
             RecorderConfig,
             RecorderNode,
@@ -241,7 +247,8 @@ class GraphRun:
         recorder = self.recorder = RecorderNode(
             RecorderConfig(out_dir=str(self.plan.bag), topics=(
                 *recorded_topics, recorded_topic(topics.ROSOUT, transient_local=True)),
-                overwrite=self.options.overwrite, clock='sim' if self.lockstep else 'ros'),
+                overwrite=self.options.overwrite, clock='sim' if self.lockstep else 'ros',
+                take_coalesce_s=TAKE_COALESCE_S if self.lockstep else REALTIME_TAKE_COALESCE_S),
             run_record=self.plan.record, taps=taps, context=ctx)
         if self.view is not None:
             self.view.record_into(recorder.writer)
@@ -491,6 +498,27 @@ class GraphRun:
         if advice is not None:
             self.progress.line(f'run: warning: {advice}')
         self.progress.extra = lambda: missed_text(self.diag_tap.latest)
+
+    def _start_replay(self) -> None:
+        """Realtime ``--master replay:BAG``: the replay starts at the rig's start time, as
+        the rig's own nodes do (the coordinator's ``REALTIME_START_LEAD_S`` on)."""
+        assert self.coord is not None and self.coord.started_at is not None
+        while time.monotonic() < self.coord.started_at:
+            self.ex.spin_once(timeout_sec=max(0.0, min(
+                POLL_S, self.coord.started_at - time.monotonic())))
+        self.replay.start()
+
+    def _ready_for_realtime(self) -> None:
+        """Realtime, just before the go: the start-up's lazy work done now, not on the first
+        periods. The 3-D scene's serializers are generated (rosbags does it at a type's
+        first message: 120 ms of the recorder's taps holding the GIL, the first 10-15
+        periods lost at 125 Hz, measured), and the runner's garbage frozen and its GIL
+        switch interval shortened (:func:`~..nodes.timing.prepare_realtime_process`)."""
+        from ..nodes.timing import prepare_realtime_process
+
+        if self.view is not None:
+            self.view.scene.warm_up()
+        prepare_realtime_process()
 
     def _blame_missing(self, missing: list[str]) -> None:
         first = missing[0].split(' ', 1)[0]

@@ -16,7 +16,10 @@ reach ``k + 1`` names its publisher).
 driver does. The coordinator publishes the ROS time of scenario t = 0 once, on the latched
 ``rig/start_time`` (TRANSIENT_LOCAL, so a node restarted mid-run gets it too); the rig's
 nodes start their timers on it. An external driver needs none of it. The run lasts
-``duration_s`` of wall time.
+``duration_s`` of wall time from that start. The start time is
+:data:`REALTIME_START_LEAD_S` after it is published, as a rig's clock starts once every node
+is ready: each node's start-up (its log line, its timers) is over before its first period,
+and the first periods are the run's like any other (:mod:`~.timing`).
 """
 
 from __future__ import annotations
@@ -58,6 +61,11 @@ CHAIN: tuple[tuple[topics.Topic, str], ...] = (
     (topics.DISTURBANCE_ESTIMATE, 'ndob'),
     (topics.SLAVE_COMMAND, 'ttc'),
 )
+
+#: realtime: ``rig/start_time`` is published this long before scenario t = 0 (s). Measured
+#: in ``single`` without it: the nodes' start callbacks (log lines, timers) ran into the
+#: first periods, and the slave's first two of them were missed at 250 Hz.
+REALTIME_START_LEAD_S = 0.25
 
 
 def chain(*, slave: str = 'sim', master: str = 'sim', link: bool = False,
@@ -199,13 +207,16 @@ class CoordinatorNode(Node):
         return self._pub
 
     def start(self) -> None:
-        """Lockstep: publish ``/clock`` sample 0. Realtime: publish the start time."""
+        """Lockstep: publish ``/clock`` sample 0. Realtime: publish the start time,
+        :data:`REALTIME_START_LEAD_S` from now (:attr:`started_at` is that moment)."""
         now = time.monotonic()
-        self.started_at = self.last_progress = now
         if self.lockstep:
+            self.started_at = self.last_progress = now
             self._publish(self.grid.stamp_of(0))
         else:
-            self.start_ros_ns = self.get_clock().now().nanoseconds
+            self.started_at = self.last_progress = now + REALTIME_START_LEAD_S
+            self.start_ros_ns = (self.get_clock().now().nanoseconds
+                                 + int(REALTIME_START_LEAD_S * NS))
             msg = Time()
             msg.sec, msg.nanosec = divmod(self.start_ros_ns, NS)
             self._pub.publish(msg)
@@ -232,7 +243,7 @@ class CoordinatorNode(Node):
             return self.grid.t_of(max(self.k, 0))
         end = self.finished_at if self.finished_at is not None else (
             time.monotonic() if now is None else now)
-        return min(end - self.started_at, self.duration_s)
+        return min(max(0.0, end - self.started_at), self.duration_s)
 
     def stalled(self, now: float, timeout_s: float) -> bool:
         """Lockstep: the current step has waited longer than ``timeout_s`` (wall)."""

@@ -62,6 +62,12 @@ _CLOCK_TOPIC = '/clock'
 #: Timestamps come from the middleware, so the delay changes no log time; the queues
 #: (``queue_depth`` 1000) hold 1,000x more than a topic sends in that time at 1 kHz.
 TAKE_COALESCE_S = 0.001
+#: the same in a realtime run (the runner's): each wake rebuilds the wait set of every
+#: subscription (Fast DDS attaches and detaches each one), ~300 us of CPU a wake, twice a
+#: period; every 10 ms instead is 10x fewer at 1 kHz. Nothing waits on the recorder in
+#: realtime, and its taps (diagnostics, the slave stream watch, the 3-D scene) take the
+#: middleware's receive times, so 10 ms later changes no figure.
+REALTIME_TAKE_COALESCE_S = 0.01
 _CLOCK_HISTORY = 4096  # /clock samples kept to map receive times to sim time
 
 
@@ -98,6 +104,8 @@ class RecorderConfig:
         writer pause (chunk compression) never loses a sample.
     :param discovery_period_s: how often the graph is checked for new topics, s.
     :param exclude: topics never recorded by ``all_topics``.
+    :param take_coalesce_s: after a wake that took messages, wait this long before the
+        next (s; :data:`TAKE_COALESCE_S`, :data:`REALTIME_TAKE_COALESCE_S`).
     """
 
     out_dir: str
@@ -108,6 +116,7 @@ class RecorderConfig:
     queue_depth: int = 1000
     discovery_period_s: float = 0.5
     exclude: tuple[str, ...] = ('/rosout', '/parameter_events')
+    take_coalesce_s: float = TAKE_COALESCE_S
 
     def __post_init__(self) -> None:
         if self.clock not in ('auto', 'sim', 'ros'):
@@ -118,6 +127,9 @@ class RecorderConfig:
             raise ValueError(msg)
         if not 0.01 <= self.discovery_period_s <= 60.0:
             msg = f'discovery_period_s must be in [0.01, 60] s, got {self.discovery_period_s}'
+            raise ValueError(msg)
+        if not 0.0 <= self.take_coalesce_s <= 0.1:
+            msg = f'take_coalesce_s must be in [0, 0.1] s, got {self.take_coalesce_s}'
             raise ValueError(msg)
 
 
@@ -398,6 +410,7 @@ class RecorderNode(Node):
         entries: list[_Entry] = []
         ptrs: dict[int, _Entry] = {}
         clock_handle = self._clock_handle
+        coalesce_s = self.config.take_coalesce_s
         while not self._stop and ctx.ok():
             if generation != self._generation:
                 with self._lock:
@@ -422,7 +435,7 @@ class RecorderNode(Node):
             ready = wait_set.get_ready_entities('subscription')
             if ready:
                 self._take_ready([ptrs[p] for p in ready if p in ptrs], clock_handle)
-                time.sleep(TAKE_COALESCE_S)
+                time.sleep(coalesce_s)
 
     def _take_clock(self, handle: Any, raw: list[tuple[int, bytes, int, int, int]]) -> None:
         """Take every waiting /clock sample into the receive-time -> sim-time history."""

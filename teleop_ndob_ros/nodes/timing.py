@@ -10,16 +10,26 @@
   ``/clock`` is lockstep's alone: realtime needs no go signal. The rig's own nodes agree on
   scenario t = 0 of the profiles (human force, disturbance) through the latched
   ``rig/start_time`` (``builtin_interfaces/Time``, TRANSIENT_LOCAL, published once by the
-  runner), so a node started mid-run learns it at once. From then a steady-clock timer at
-  ``rate_hz`` calls :meth:`ClockedNode.on_tick` with the ROS time ``now`` and the previous
-  tick's; a late tick covers the true elapsed time (and counts the periods it missed).
+  runner, a quarter second ahead: the coordinator's ``REALTIME_START_LEAD_S``), so a node
+  started mid-run learns it at once. On it a steady-clock timer at ``rate_hz`` starts; its
+  ticks before the start time do nothing, so the start-up of every node is over before the
+  first period counts. From then each tick calls :meth:`ClockedNode.on_tick` with the ROS
+  time ``now`` and the previous tick's; a late tick covers the true elapsed time (and
+  counts the periods it missed).
   Input stamps are checked against the node's own clock: finite, strictly increasing per
   topic, at most :data:`~.safety.FUTURE_TOLERANCE_S` ahead of ``now``; any rate, phase,
   jitter or late start is accepted.
+* **a realtime process** (:func:`prepare_realtime_process`, called by every realtime node
+  once it is built and by the runner before the go): the start-up's garbage collected and
+  the rest frozen out of the collector, and a short GIL switch interval, so neither a full
+  collection nor another thread of the process (the recorder's writer in ``single``) holds
+  a tick up for milliseconds (docs/performance.md, "Why periods were missed").
 """
 
 from __future__ import annotations
 
+import gc
+import sys
 import time
 from typing import Any
 
@@ -36,6 +46,27 @@ from .qos import sub_qos
 from .safety import FUTURE_TOLERANCE_S, SafeNode
 
 _NS = NS_PER_S
+#: the GIL switch interval of a realtime process (s; Python's default is 5 ms): how long a
+#: thread that wants the GIL waits before the holder must give it up
+REALTIME_SWITCH_INTERVAL_S = 0.0005
+
+
+def prepare_realtime_process() -> None:
+    """Make this process fit for a realtime loop; call it after start-up, before the
+    loop's first tick (again after more start-up: each call freezes what is new).
+
+    * ``gc.collect()`` then ``gc.freeze()``: every object of the start-up (modules, nodes,
+      numpy, rclpy) moves to the permanent generation, so a later full collection walks
+      only what the run itself allocates. Measured in ``single`` before: a gen-2 collection
+      of 30-80 ms every few seconds, each a run of missed periods.
+    * ``sys.setswitchinterval`` (:data:`REALTIME_SWITCH_INTERVAL_S`): a thread holding the
+      GIL in pure Python (the recorder closing a 1 s chunk: 9-35 ms at 125 Hz) must give
+      it to the thread running the timers within 0.5 ms instead of Python's 5 ms, every
+      time that thread asks again.
+    """
+    gc.collect()
+    gc.freeze()
+    sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
 
 
 class TimingStats:
@@ -51,20 +82,31 @@ class TimingStats:
         self.missed_deadlines = 0
         self.skipped_samples = 0
         self._last_ns: int | None = None
+        self._last_due_ns: int | None = None
 
-    def tick(self, now_ns: int, *, realtime: bool = False) -> None:
-        """One tick (realtime) or step (lockstep) at steady time ``now_ns``. In realtime an
-        interval of ``m`` periods (rounded) after the previous tick missed ``m - 1``."""
+    def tick(self, now_ns: int, *, realtime: bool = False, due_ns: int | None = None) -> None:
+        """One tick (realtime) or step (lockstep) at steady time ``now_ns``.
+
+        In realtime the periods skipped since the previous tick are counted: with
+        ``due_ns``, the timer's own grid time of this tick (``now`` + the time until its
+        next call - one period), ``m`` periods between two due times skipped ``m - 1``: a
+        tick late within its period is no miss. Without it, an interval of ``m`` periods
+        (rounded) between two ticks."""
         self.ticks += 1
         if self._last_ns is not None:
             iv = now_ns - self._last_ns
             self._intervals[self._ni % self._intervals.size] = iv
             self._ni += 1
-            skipped = (iv + self.period_ns // 2) // self.period_ns - 1
+            if due_ns is not None and self._last_due_ns is not None:
+                span = due_ns - self._last_due_ns
+            else:
+                span = iv
+            skipped = (span + self.period_ns // 2) // self.period_ns - 1
             if realtime and skipped > 0:
                 self.missed_deadlines += 1
                 self.skipped_samples += skipped
         self._last_ns = now_ns
+        self._last_due_ns = due_ns
 
     def age(self, age_ns: int) -> None:
         """The age of an input at the moment it was used."""
@@ -118,6 +160,11 @@ class ClockedNode(SafeNode):
         self.tick_ns: int | None = None  # realtime: ROS time of the latest tick
         self._timer: Any = None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        clock = self.get_clock()
+        #: realtime on system time (the ROS clock not driven by /clock: ``use_sim_time``
+        #: false when the node starts, as the runner's realtime runs have it)
+        self._system_time = (not self.lockstep and clock.clock_type == ClockType.ROS_TIME
+                             and not getattr(clock, 'ros_time_is_active', True))
 
     def subscribe_trigger(self) -> None:
         """Subscribe ``/clock`` (lockstep) or ``rig/start_time`` (realtime)."""
@@ -129,6 +176,7 @@ class ClockedNode(SafeNode):
             self.create_subscription(TimeMsg, topics.RIG_START.name,
                                      self.guarded(topics.RIG_START.name, self._on_start),
                                      sub_qos(topics.RIG_START), raw=True)
+            prepare_realtime_process()
 
     def own_timers(self) -> list[Any]:
         return [self._timer, *super().own_timers()]
@@ -164,7 +212,14 @@ class ClockedNode(SafeNode):
         return self.t_at(stamp_ns)
 
     def ros_now_ns(self) -> int:
-        """The node clock's ``now`` (ns): system time in realtime."""
+        """The node clock's ``now`` (ns): system time in realtime.
+
+        A ROS-time clock that is not driven by ``/clock`` (``use_sim_time`` false when the
+        node started, as in every realtime run) reads ``CLOCK_REALTIME``, which is what
+        ``time.time_ns`` reads, at a fraction of the cost (``Clock.now`` builds a ``Time``:
+        6-12 us, on every tick and every input's stamp check, about 10 times a period)."""
+        if self._system_time:
+            return time.time_ns()
         return self.get_clock().now().nanoseconds
 
     @property
@@ -212,11 +267,22 @@ class ClockedNode(SafeNode):
     def _on_timer(self) -> None:
         now = self.ros_now_ns()
         prev = self.tick_ns
+        if prev is None and self.start_ros_ns is not None and now < self.start_ros_ns:
+            return  # before the run's start time: the rig is still starting
         if prev is not None and now <= prev:
             return  # the system clock stepped back (NTP): wait until it passes the last tick
-        self.stats.tick(time.monotonic_ns(), realtime=True)
+        steady = time.monotonic_ns()
+        self.stats.tick(steady, realtime=True, due_ns=self._due_ns(steady))
         self.tick_ns = now
         self.on_tick(now, prev, time.monotonic_ns())
+
+    def _due_ns(self, steady_ns: int) -> int | None:
+        """The steady time this tick was due on the timer's grid (rcl moves the next call
+        on by whole periods), or None outside a timer's call."""
+        until = self._timer.time_until_next_call() if self._timer is not None else None
+        if until is None:
+            return None
+        return steady_ns + int(until) - self.period_ns
 
     def on_clock_step(self, k: int) -> None:
         """Lockstep: ``/clock`` reached sample ``k`` (each k once, increasing)."""

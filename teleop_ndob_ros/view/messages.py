@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from ..bag.codec import joint_state_layout, parse_joint_state
+from ..bag.codec import CdrTemplate, joint_state_layout, parse_joint_state
 from ..bag.msgdefs import MessageDefinition, get_message_definition
 from ..core.kinematics import Transform
 from ..core.validation import FloatArray
@@ -83,12 +83,40 @@ def string_message(text: str) -> bytes:
     return serialize(typestore().types[STRING_TYPE](data=text))
 
 
-def joint_state_message(stamp_ns: int, names: Sequence[str], position: FloatArray,
-                        velocity: FloatArray) -> bytes:
+def _joint_state_rosbags(stamp_ns: int, names: Sequence[str], position: FloatArray,
+                         velocity: FloatArray) -> bytes:
     return serialize(typestore().types[JOINT_STATE_TYPE](
         header=_header(stamp_ns, ''), name=list(names),
         position=np.asarray(position, dtype=np.float64),
         velocity=np.asarray(velocity, dtype=np.float64), effort=np.zeros(0)))
+
+
+@cache
+def _joint_state_template(names: tuple[str, ...]) -> CdrTemplate:
+    def build(ns: int, arrays: Sequence[FloatArray]) -> bytes:
+        return _joint_state_rosbags(ns, names, arrays[0], arrays[1])
+    return CdrTemplate(build, (len(names), len(names)), stamp=True)
+
+
+def joint_state_message(stamp_ns: int, names: Sequence[str], position: FloatArray,
+                        velocity: FloatArray) -> bytes:
+    """A serialized ``sensor_msgs/JointState`` (no effort): rosbags' bytes, written into a
+    template of the names' layout (:class:`~teleop_ndob_ros.bag.codec.CdrTemplate`), as the
+    scene writes one per slave sample (rosbags itself took ~120 us of the recorder's taps
+    per sample, a sixth of a core at 1 kHz)."""
+    pos = np.asarray(position, dtype='<f8').reshape(-1)
+    vel = np.asarray(velocity, dtype='<f8').reshape(-1)
+    n = len(names)
+    if n == 0 or pos.size != n or vel.size != n:
+        return _joint_state_rosbags(stamp_ns, names, pos, vel)
+    tpl = _joint_state_template(tuple(names))
+    buf = bytearray(tpl.template)
+    assert tpl.stamp_offset is not None
+    _STAMP.pack_into(buf, tpl.stamp_offset, stamp_ns // _NS, stamp_ns % _NS)
+    (p, _), (v, _) = tpl.arrays
+    buf[p:p + 8 * n] = pos.tobytes()
+    buf[v:v + 8 * n] = vel.tobytes()
+    return bytes(buf)
 
 
 def _arrow(stamp_ns: int, frame: str, ns: str, ident: int, end: FloatArray,

@@ -144,6 +144,20 @@ class Scene:
         return tuple(ViewTopic(t.name, t.type_name, t.latched, rates.get(t.name))
                      for t in SCENE_TOPICS)
 
+    def warm_up(self) -> None:
+        """Build one message of each type the scene writes, and drop them: rosbags generates
+        a type's serializer at its first use (50-330 ms, measured), which in a realtime run
+        fell on the first samples (the recorder's taps hold the GIL meanwhile) and lost the
+        first periods. The scene's state is left as it was."""
+        self.static_messages(0)
+        for role, kin in self.arms.items():
+            tf_message(self.transforms(role, np.zeros(len(kin.joints))), 0)
+        if 'slave' in self.arms:
+            n = len(self.arms['slave'].joints)
+            self.markers(0, {k: np.zeros(n) for k in self.torques})
+            joint_state_message(0, [f'joint{i + 1}' for i in range(n)], np.zeros(n),
+                                np.zeros(n))
+
     def static_messages(self, stamp_ns: int) -> list[tuple[str, bytes, int]]:
         """``/robot_description`` and ``/tf_static``."""
         fixed: list[Transform] = []

@@ -38,3 +38,40 @@ def test_one_decoder_follows_a_topic_whose_layout_changes() -> None:
 def test_bytes_that_are_no_joint_state_are_refused() -> None:
     with pytest.raises(ValueError, match='not a sensor_msgs/JointState'):
         joint_state_arrays(b'\x00\x01\x00\x00' + b'\x07' * 9)
+
+
+def test_the_tracking_error_message_is_rosbags_own_bytes() -> None:
+    from teleop_ndob_ros.view.messages import _joint_state_rosbags, joint_state_message
+
+    rng = np.random.default_rng(9)
+    for names in (['joint1', 'joint2'], ['a'], ['shoulder_pan', 'elbow', 'w1', 'w2', 'w3', 'x']):
+        for stamp in (0, 1, 10**9 - 1, 1_797_318_993_751_128_706):
+            q, qd = rng.normal(size=(2, len(names)))
+            assert joint_state_message(stamp, names, q, qd) == \
+                _joint_state_rosbags(stamp, names, q, qd)
+    # a length that does not fit the names goes through rosbags as before
+    assert joint_state_message(5, ['a', 'b'], [1.0], [2.0]) == \
+        _joint_state_rosbags(5, ['a', 'b'], [1.0], [2.0])
+
+
+def test_warm_up_changes_nothing_the_scene_writes() -> None:
+    from teleop_ndob_ros.config import load_config, resolve
+    from teleop_ndob_ros.view.scene import scene_for_rig
+
+    rig = resolve(load_config(None), 'paper', {})
+    rng = np.random.default_rng(2)
+    samples = [(role, 10**9 + k * 10**6, rng.normal(size=2), rng.normal(size=2))
+               for k in range(200) for role in ('slave', 'master')]
+
+    def feed(warm: bool) -> list[tuple[str, bytes, int]]:
+        scene = scene_for_rig(rig, torques=('d',))
+        if warm:
+            scene.warm_up()
+        out = scene.static_messages(10**9)
+        for role, stamp, q, qd in samples:
+            out += scene.on_state(role, stamp, q, qd)
+            if role == 'slave':
+                out += scene.on_torque('d', stamp, q)
+        return out
+    cold, warm = feed(False), feed(True)
+    assert len(cold) > 200 and warm == cold

@@ -78,6 +78,10 @@ LOCKSTEP_EXECUTORS = ('events',)
 #: the realtime rates the max-rate search may try (Hz), and its goal (missed share)
 RATE_LADDER_HZ = (125, 250, 500, 750, 1000, 1500, 2000, 3000)
 MAX_MISSED_SHARE = 0.001
+#: a max-rate run lasts at least this many periods: 0.1 % of them is then 3 periods, so one
+#: stall is not yet a failed rung (3 s at 125 Hz were 375 periods: one missed period was
+#: 0.27 %, and no rung below 1 kHz could pass with a single one)
+MAX_RATE_MIN_PERIODS = 3000
 
 
 # -- environment --------------------------------------------------------------------------
@@ -443,7 +447,8 @@ def measure_max_rates(st: BenchSettings, roundtrip: dict[str, float] | None,
     periods missed (:func:`.ratios.max_rate`), its ratio to the two-process round-trip
     rate, its share of the layout's lockstep steps/s (``realtime_share_of_lockstep``) and the
     lockstep steps/s times the in-process hop cost (``lockstep_steps_per_hop``): the
-    constants of :mod:`teleop_ndob_ros.graph.calibrate`."""
+    constants of :mod:`teleop_ndob_ros.graph.calibrate`. Each rung runs
+    ``max(max_rate_s, MAX_RATE_MIN_PERIODS / rate)`` seconds (``durations_s``)."""
     from .ratios import max_rate, ratio
 
     out: dict[str, dict[str, Any]] = {}
@@ -456,8 +461,8 @@ def measure_max_rates(st: BenchSettings, roundtrip: dict[str, float] | None,
 
     def run(layout: str, rate: float) -> dict[str, Any]:
         try:
-            res = _run_graph(timing='realtime', duration_s=st.max_rate_s, rate_hz=rate,
-                             layout=layout, executor='events')
+            res = _run_graph(timing='realtime', rate_hz=rate, layout=layout, executor='events',
+                             duration_s=max(st.max_rate_s, MAX_RATE_MIN_PERIODS / rate))
         except Exception as exc:
             errors.append(f'max_rate_hz {layout} {rate:g} Hz: {type(exc).__name__}: {exc}')
             return {}
@@ -467,6 +472,8 @@ def measure_max_rates(st: BenchSettings, roundtrip: dict[str, float] | None,
             errors.append(f'max_rate_hz {lay}: skipped, out of time budget')
             continue
         found = max_rate(lay, run, RATE_LADDER_HZ, MAX_MISSED_SHARE, deadline)
+        found['durations_s'] = {r: max(st.max_rate_s, MAX_RATE_MIN_PERIODS / float(r))
+                                for r in found['tried']}
         hz = found['max_rate_hz']
         found['roundtrip_rate_hz'] = rt_hz
         found['ratio_to_roundtrip'] = ratio(hz, rt_hz)

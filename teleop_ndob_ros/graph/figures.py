@@ -103,8 +103,9 @@ def grid_periods(stamps_ns: Any, period_ns: int) -> GridPeriods:
 
     A timer's ticks fall on a fixed grid (rcl keeps ``next_call_time`` on multiples of the
     period and skips the periods a late tick overran), each tick late by its latency, never
-    early. The grid's phase is where the ticks' phases (stamp mod period) begin after their
-    widest empty arc: the least late ticks. Each sample is in the period it came in; a
+    early. The grid's phase is the one of the ticks' phases (stamp mod period) after which
+    their summed lateness is least (with most ticks on time and some late, the phase of the
+    least late ticks). Each sample is in the period it came in; a
     period with none is missed. Rounding the interval between two stamps instead counted a
     tick late by more than half a period as a miss even when every period had its sample
     (at 1 kHz: every tick 0.5 ms late).
@@ -116,8 +117,10 @@ def grid_periods(stamps_ns: Any, period_ns: int) -> GridPeriods:
         return GridPeriods(periods=int(st.size), missed=0, late=0)
     rel = st - st[0]
     phase = np.sort(rel % period_ns)
-    arcs = np.diff(np.concatenate([phase, phase[:1] + period_ns]))
-    origin = int(phase[(int(np.argmax(arcs)) + 1) % phase.size])
+    # summed lateness after phase[j]: sum(phase) - n phase[j] + j period (the j earlier
+    # phases wrap around)
+    j = np.arange(phase.size)
+    origin = int(phase[int(np.argmin(j * period_ns - phase.size * phase))])
     slot = (rel - origin) // period_ns
     periods = int(slot[-1] - slot[0] + 1)
     late = int(np.count_nonzero((rel - origin) % period_ns > period_ns // 2))

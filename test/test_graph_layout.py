@@ -73,6 +73,9 @@ def test_layout_defaults_and_the_old_flag() -> None:
     assert resolve_layout('single', single_process=True, timing='realtime') == 'single'
     assert resolve_layout(None, single_process=False, timing='lockstep') in LAYOUTS
     assert resolve_layout(None, single_process=False, timing='realtime') in LAYOUTS
+    # with SROS2 the default is a layout that runs with an enclave per process
+    secure = resolve_layout(None, single_process=False, timing='realtime', security=True)
+    assert secure in LAYOUTS and secure != 'sides'
     with pytest.raises(LayoutError, match='--single-process is --layout single; it '
                        'contradicts --layout sides'):
         resolve_layout('sides', single_process=True, timing='realtime')

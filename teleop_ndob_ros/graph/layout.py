@@ -34,10 +34,12 @@ LAYOUTS = ('per-node', 'sides', 'single')
 #: the robot side of ``sides`` (the rest is the controller side)
 ROBOT_SIDE = ('human_force', 'master_sim', 'slave_sim')
 CONTROLLER_SIDE = ('link', 'ndob', 'ttc')
-#: realtime's default layout: a third of per-node's CPU per step, the lowest latency tail,
-#: and the fewest missed periods at 1 kHz on the quiet development machine (2 cores;
-#: docs/performance.md, "Process layouts")
-REALTIME_DEFAULT = 'single'
+#: realtime's default layout: the only one whose nodes use both cores of a 2-core machine
+#: (the robot side and the controller side each on one, the runner's recorder between
+#: them); ``single`` is CPU-bound on one core from ~600 Hz. At 1 kHz on the development
+#: machine it achieved the most periods of the three (docs/performance.md, "Process
+#: layouts"). With SROS2 (an enclave per process) the default is ``per-node``.
+REALTIME_DEFAULT = 'sides'
 #: lockstep's default layout: every node in its own process, the isolation of a real
 #: deployment (``single`` steps fastest; the demo uses it)
 LOCKSTEP_DEFAULT = 'per-node'
@@ -73,9 +75,11 @@ def check_layout(layout: str) -> str:
     return layout
 
 
-def resolve_layout(layout: str | None, *, single_process: bool, timing: str) -> str:
+def resolve_layout(layout: str | None, *, single_process: bool, timing: str,
+                   security: bool = False) -> str:
     """The run's layout: ``layout`` if given, ``single`` for the old ``single_process``
-    flag, else the default for ``timing``.
+    flag, else the default for ``timing`` (``per-node`` for realtime with ``security``:
+    ``sides`` needs an SROS2 enclave per node in one process).
 
     :raises LayoutError: a bad name, or ``single_process`` with another layout.
     """
@@ -87,7 +91,9 @@ def resolve_layout(layout: str | None, *, single_process: bool, timing: str) -> 
         return layout
     if single_process:
         return 'single'
-    return REALTIME_DEFAULT if timing == 'realtime' else LOCKSTEP_DEFAULT
+    if timing != 'realtime':
+        return LOCKSTEP_DEFAULT
+    return 'per-node' if security and REALTIME_DEFAULT == 'sides' else REALTIME_DEFAULT
 
 
 def process_groups(layout: str, nodes: Sequence[str], *, network_sides: bool = False

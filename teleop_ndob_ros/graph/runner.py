@@ -83,7 +83,8 @@ def run_graph(rig: RigParams | None = None, options: RunOptions | None = None,
     timing = rig.common.timing
     if o.hosts == 'netns' and o.layout is None and not o.single_process:
         o = dataclasses.replace(o, layout='sides')  # a process per network side
-    layout = resolve_layout(o.layout, single_process=o.single_process, timing=timing)
+    layout = resolve_layout(o.layout, single_process=o.single_process, timing=timing,
+                            security=security_requested())
     if o.hosts == 'netns' and layout == 'single':
         raise RunError('--hosts netns: the nodes must run in child processes on their side; '
                        'expected --layout sides or per-node, not single')

@@ -87,3 +87,28 @@ def test_recorder_coalescing_is_bounded() -> None:
     assert RecorderConfig(out_dir='x', take_coalesce_s=0.01).take_coalesce_s == 0.01
     with pytest.raises(ValueError, match=r'take_coalesce_s must be in \[0, 0.1\] s, got 0.5'):
         RecorderConfig(out_dir='x', take_coalesce_s=0.5)
+
+
+def test_each_max_rate_rung_lasts_enough_periods_to_see_a_tenth_of_a_percent(monkeypatch
+                                                                            ) -> None:
+    from types import SimpleNamespace
+
+    from teleop_ndob_ros.bench import harness
+
+    asked: dict[float, float] = {}
+
+    def fake_run(*, timing: str, duration_s: float, rate_hz: float, layout: str | None,
+                 executor: str) -> SimpleNamespace:
+        asked[rate_hz] = duration_s
+        return SimpleNamespace(realtime={'missed_pct': 0.0 if rate_hz <= 250 else 5.0})
+    monkeypatch.setattr(harness, '_run_graph', fake_run)
+    st = harness.BenchSettings(offline_s=1, naive_s=1, sweep_s=1, lockstep_s=1, realtime_s=1,
+                               recorder_s=1, recorder_rates=(1,), bag_s=1, budget_s=1,
+                               max_rate_s=3.0, ratio_layouts=('sides',))
+    errors: list[str] = []
+    out = harness.measure_max_rates(st, None, {}, errors, deadline=float('inf'))
+    assert out['sides']['max_rate_hz'] == 250.0 and not errors
+    for rate, duration in asked.items():
+        # 0.1 % of the periods is at least 3 of them, and never shorter than max_rate_s
+        assert duration * rate >= 1000 * 3 - 1e-6 and duration >= st.max_rate_s
+    assert out['sides']['durations_s'] == {f'{r:g}': d for r, d in asked.items()}

@@ -112,3 +112,17 @@ def test_each_max_rate_rung_lasts_enough_periods_to_see_a_tenth_of_a_percent(mon
         # 0.1 % of the periods is at least 3 of them, and never shorter than max_rate_s
         assert duration * rate >= 1000 * 3 - 1e-6 and duration >= st.max_rate_s
     assert out['sides']['durations_s'] == {f'{r:g}': d for r, d in asked.items()}
+
+
+@pytest.mark.parametrize('ppm', [-300.0, 80.0, 300.0])
+def test_grid_periods_follow_the_system_clock_s_drift(ppm: float) -> None:
+    # stamps on system time drifting against the timer's steady clock: 300 ppm over
+    # 20,000 periods is 6 periods of phase
+    rng = np.random.default_rng(int(ppm) % 97)
+    n = 20_000
+    latency = rng.integers(0, P // 20, n)
+    drop = set(rng.choice(np.arange(1, n - 1), 40, replace=False).tolist())
+    steady = _ticks(n, latency, drop, origin=0)
+    stamps = 10**18 + np.rint(steady * (1 + ppm * 1e-6)).astype(np.int64)
+    got = grid_periods(stamps, P)
+    assert (got.periods, got.missed, got.late) == (n, len(drop), 0)

@@ -116,6 +116,14 @@ def grid_periods(stamps_ns: Any, period_ns: int) -> GridPeriods:
     if st.size < 2:
         return GridPeriods(periods=int(st.size), missed=0, late=0)
     rel = st - st[0]
+    # The stamps are system time, the timer runs on the steady clock: NTP slews one
+    # against the other (tens of ppm: at 1 kHz a period of phase a minute). The grid's
+    # period in stamp time is the slope of the stamps over their period numbers (the
+    # rounded intervals, summed: a late tick and the next one add up right).
+    k = np.concatenate([[0], np.cumsum(np.maximum(1, np.rint(np.diff(rel) / period_ns)))])
+    slope = float(np.polyfit(k, rel.astype(np.float64), 1)[0]) if k[-1] > 0 else period_ns
+    if abs(slope / period_ns - 1.0) < 0.01:  # a fit off by more is no clock's drift
+        rel = np.rint(rel * (period_ns / slope)).astype(np.int64)
     phase = np.sort(rel % period_ns)
     # summed lateness after phase[j]: sum(phase) - n phase[j] + j period (the j earlier
     # phases wrap around)

@@ -28,10 +28,10 @@ def _ticks(n: int, latency_ns: np.ndarray, drop: set[int], origin: int = 10**18)
 def test_grid_periods_counts_the_periods_with_no_sample(seed: int) -> None:
     rng = np.random.default_rng(seed)
     n = 2000
-    # latency within the period: mostly small, some ticks late by 0.5-0.95 of a period
+    # latency within the period: mostly small, some ticks late by 0.5-0.85 of a period
     latency = rng.integers(0, P // 20, n)
     late = rng.choice(np.arange(1, n - 1), 60, replace=False)
-    latency[late] = rng.integers(P // 2 + 1, P * 95 // 100, late.size)
+    latency[late] = rng.integers(P // 2 + 1, P * 85 // 100, late.size)
     drop = set(rng.choice(np.arange(1, n - 1), 25, replace=False).tolist()) - set(late.tolist())
     stamps = _ticks(n, latency, drop, origin=10**9 + int(rng.integers(0, P)))
     got = grid_periods(stamps, P)
@@ -46,7 +46,7 @@ def test_grid_periods_counts_the_periods_with_no_sample(seed: int) -> None:
 def test_grid_periods_whatever_the_first_tick_s_latency() -> None:
     # the first tick is the latest of all: the grid still comes from the earliest ones
     latency = np.full(500, P // 50)
-    latency[0] = P * 9 // 10
+    latency[0] = P * 8 // 10
     stamps = _ticks(500, latency, {100, 101, 300})
     got = grid_periods(stamps, P)
     assert (got.periods, got.missed, got.late) == (500, 3, 1)
@@ -114,15 +114,18 @@ def test_each_max_rate_rung_lasts_enough_periods_to_see_a_tenth_of_a_percent(mon
     assert out['sides']['durations_s'] == {f'{r:g}': d for r, d in asked.items()}
 
 
-@pytest.mark.parametrize('ppm', [-300.0, 80.0, 300.0])
+@pytest.mark.parametrize('ppm', [-100.0, 0.0, 30.0, 100.0])
 def test_grid_periods_follow_the_system_clock_s_drift(ppm: float) -> None:
-    # stamps on system time drifting against the timer's steady clock: 300 ppm over
-    # 20,000 periods is 6 periods of phase
+    # stamps on system time drifting against the timer's steady clock: 100 ppm over
+    # 20,000 periods is 2 periods of phase
     rng = np.random.default_rng(int(ppm) % 97)
     n = 20_000
     latency = rng.integers(0, P // 20, n)
-    drop = set(rng.choice(np.arange(1, n - 1), 40, replace=False).tolist())
+    late = rng.choice(np.arange(1, n - 1), 100, replace=False)  # 0.5 %: 0.6-0.8 P late
+    latency[late] = rng.integers(P * 6 // 10, P * 8 // 10, late.size)
+    drop = set(rng.choice(np.arange(1, n - 1), 40, replace=False).tolist()) - set(late.tolist())
     steady = _ticks(n, latency, drop, origin=0)
     stamps = 10**18 + np.rint(steady * (1 + ppm * 1e-6)).astype(np.int64)
     got = grid_periods(stamps, P)
-    assert (got.periods, got.missed, got.late) == (n, len(drop), 0)
+    assert (got.periods, got.missed) == (n, len(drop))
+    assert got.late == len(set(late.tolist()) - drop)

@@ -84,6 +84,11 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
     return out
 
 
+#: samples per block of :func:`grid_periods` (0.25 s at 1 kHz: the clocks' slew in a block is
+#: microseconds)
+GRID_BLOCK = 250
+
+
 @dataclass(frozen=True)
 class GridPeriods:
     """The periods a timer's samples fall in (:func:`grid_periods`).
@@ -98,41 +103,49 @@ class GridPeriods:
     late: int
 
 
-def grid_periods(stamps_ns: Any, period_ns: int) -> GridPeriods:
+def grid_periods(stamps_ns: Any, period_ns: int, block: int = GRID_BLOCK) -> GridPeriods:
     """The missed periods of a timer from its samples' stamps.
 
     A timer's ticks fall on a fixed grid (rcl keeps ``next_call_time`` on multiples of the
     period and skips the periods a late tick overran), each tick late by its latency, never
     early. The grid's phase is the one of the ticks' phases (stamp mod period) after which
     their summed lateness is least (with most ticks on time and some late, the phase of the
-    least late ticks). Each sample is in the period it came in; a
-    period with none is missed. Rounding the interval between two stamps instead counted a
-    tick late by more than half a period as a miss even when every period had its sample
-    (at 1 kHz: every tick 0.5 ms late).
+    least late ticks), and each period begins an eighth of a period before it. Each sample
+    is in the period it came in; a period with none is missed (a tick more than 7/8 of a
+    period late is in the next period: its own had none). Rounding the interval between
+    two stamps instead counted a tick late by more than half a period as a miss even when
+    every period had its sample (at 1 kHz: every tick 0.5 ms late).
+
+    The stamps are system time and the timer runs on the steady clock, which NTP slews one
+    against the other (tens of ppm: at 1 kHz a period of phase a minute), so the phase is
+    found again every ``block`` samples (consecutive blocks share one sample).
 
     :param stamps_ns: (N,) int ns, increasing.
     """
     st = np.asarray(stamps_ns, dtype=np.int64)
     if st.size < 2:
         return GridPeriods(periods=int(st.size), missed=0, late=0)
-    rel = st - st[0]
-    # The stamps are system time, the timer runs on the steady clock: NTP slews one
-    # against the other (tens of ppm: at 1 kHz a period of phase a minute). The grid's
-    # period in stamp time is the slope of the stamps over their period numbers (the
-    # rounded intervals, summed: a late tick and the next one add up right).
-    k = np.concatenate([[0], np.cumsum(np.maximum(1, np.rint(np.diff(rel) / period_ns)))])
-    slope = float(np.polyfit(k, rel.astype(np.float64), 1)[0]) if k[-1] > 0 else period_ns
-    if abs(slope / period_ns - 1.0) < 0.01:  # a fit off by more is no clock's drift
-        rel = np.rint(rel * (period_ns / slope)).astype(np.int64)
-    phase = np.sort(rel % period_ns)
-    # summed lateness after phase[j]: sum(phase) - n phase[j] + j period (the j earlier
-    # phases wrap around)
-    j = np.arange(phase.size)
-    origin = int(phase[int(np.argmin(j * period_ns - phase.size * phase))])
-    slot = (rel - origin) // period_ns
-    periods = int(slot[-1] - slot[0] + 1)
-    late = int(np.count_nonzero((rel - origin) % period_ns > period_ns // 2))
-    return GridPeriods(periods=periods, missed=periods - int(np.unique(slot).size), late=late)
+    periods = missed = late = 0
+    starts = range(0, st.size - 1, block)
+    for b0 in starts:
+        seg = st[b0:b0 + block + 1]
+        rel = seg - seg[0]
+        phase = np.sort(rel % period_ns)
+        # summed lateness after phase[j]: sum(phase) - n phase[j] + j period (the j
+        # earlier phases wrap around)
+        j = np.arange(phase.size)
+        least = int(phase[int(np.argmin(j * period_ns - phase.size * phase))])
+        # each period begins an eighth before the least late ticks: the slew within a
+        # block and their own jitter never put an on-time tick into the period before
+        origin = least - period_ns // 8
+        slot = (rel - origin) // period_ns
+        n_periods = int(slot[-1] - slot[0] + 1)
+        periods += n_periods - (1 if b0 else 0)  # the shared first sample's period
+        missed += n_periods - int(np.unique(slot).size)
+        own = rel if b0 + block + 1 >= st.size else rel[:-1]  # the shared last: the next's
+        after = (own - origin) % period_ns - (least - origin)  # lateness, slew-proof
+        late += int(np.count_nonzero(after > period_ns // 2))
+    return GridPeriods(periods=periods, missed=missed, late=late)
 
 
 _DIAG_KEYS = ('ticks', 'period_p99_us', 'jitter_p99_us', 'missed_deadlines',

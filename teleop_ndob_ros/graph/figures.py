@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +24,11 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
       tick);
     * ``period_p99_us`` / ``jitter_p99_us``: p99 of the interval between slave samples as
       received by the recorder, and of its deviation from the period;
-    * ``missed_deadlines`` / ``missed_pct``: sample periods with no slave sample (an interval
-      of m periods between two stamps, rounded, misses m - 1);
+    * ``missed_deadlines`` / ``missed_pct``: periods of the slave's timer with no slave
+      sample (:func:`grid_periods`: each sample in the period of the timer's grid it came
+      in; a tick late within its own period is no miss, one later than its period is);
+    * ``late_pct``: samples more than half a period after the start of their period (the
+      jitter a miss count does not show; before, each of them was counted as a miss);
     * ``latency_p50_us`` / ``latency_p99_us``: state -> command latency: for each command,
       the time since the newest slave sample arrived (both as received by the recorder; the
       path runs through NDOB and TTC, each on its own timer);
@@ -53,16 +57,16 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
         iv = np.diff(t)
         out['period_p99_us'] = float(np.percentile(iv, 99) / 1e3)
         out['jitter_p99_us'] = float(np.percentile(np.abs(iv - period_ns), 99) / 1e3)
-        gaps = (np.diff(state.stamp_ns) + period_ns // 2) // period_ns - 1
-        missed = int(gaps[gaps > 0].sum())
+        grid = grid_periods(state.stamp_ns, period_ns)
+        missed = grid.missed
         lost = max(0, published - t.size) if published is not None else 0
         if lost and span > 0 and published is not None:
             out['achieved_hz'] = float((published - 1) / span)
             missed = max(0, missed - lost)
         out['recorder_lost'] = lost
         out['missed_deadlines'] = missed
-        periods = (int(state.stamp_ns[-1] - state.stamp_ns[0]) + period_ns // 2) // period_ns
-        out['missed_pct'] = float(100.0 * missed / max(1, periods))
+        out['missed_pct'] = float(100.0 * missed / max(1, grid.periods))
+        out['late_pct'] = float(100.0 * grid.late / max(1, t.size))
     else:
         out.update(achieved_hz=None, period_p99_us=None, jitter_p99_us=None,
                    missed_deadlines=None, missed_pct=None)
@@ -78,6 +82,70 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
     out['commands'] = int(cmd_t.size)
     out['nodes'] = diagnostics
     return out
+
+
+#: samples per block of :func:`grid_periods` (0.25 s at 1 kHz: the clocks' slew in a block is
+#: microseconds)
+GRID_BLOCK = 250
+
+
+@dataclass(frozen=True)
+class GridPeriods:
+    """The periods a timer's samples fall in (:func:`grid_periods`).
+
+    :param periods: periods from the first sample's to the last's.
+    :param missed: periods of those with no sample.
+    :param late: samples more than half a period after the start of their period.
+    """
+
+    periods: int
+    missed: int
+    late: int
+
+
+def grid_periods(stamps_ns: Any, period_ns: int, block: int = GRID_BLOCK) -> GridPeriods:
+    """The missed periods of a timer from its samples' stamps.
+
+    A timer's ticks fall on a fixed grid (rcl keeps ``next_call_time`` on multiples of the
+    period and skips the periods a late tick overran), each tick late by its latency, never
+    early. The grid's phase is the one of the ticks' phases (stamp mod period) after which
+    their summed lateness is least (with most ticks on time and some late, the phase of the
+    least late ticks), and each period begins an eighth of a period before it. Each sample
+    is in the period it came in; a period with none is missed (a tick more than 7/8 of a
+    period late is in the next period: its own had none). Rounding the interval between
+    two stamps instead counted a tick late by more than half a period as a miss even when
+    every period had its sample (at 1 kHz: every tick 0.5 ms late).
+
+    The stamps are system time and the timer runs on the steady clock, which NTP slews one
+    against the other (tens of ppm: at 1 kHz a period of phase a minute), so the phase is
+    found again every ``block`` samples (consecutive blocks share one sample).
+
+    :param stamps_ns: (N,) int ns, increasing.
+    """
+    st = np.asarray(stamps_ns, dtype=np.int64)
+    if st.size < 2:
+        return GridPeriods(periods=int(st.size), missed=0, late=0)
+    periods = missed = late = 0
+    starts = range(0, st.size - 1, block)
+    for b0 in starts:
+        seg = st[b0:b0 + block + 1]
+        rel = seg - seg[0]
+        phase = np.sort(rel % period_ns)
+        # summed lateness after phase[j]: sum(phase) - n phase[j] + j period (the j
+        # earlier phases wrap around)
+        j = np.arange(phase.size)
+        least = int(phase[int(np.argmin(j * period_ns - phase.size * phase))])
+        # each period begins an eighth before the least late ticks: the slew within a
+        # block and their own jitter never put an on-time tick into the period before
+        origin = least - period_ns // 8
+        slot = (rel - origin) // period_ns
+        n_periods = int(slot[-1] - slot[0] + 1)
+        periods += n_periods - (1 if b0 else 0)  # the shared first sample's period
+        missed += n_periods - int(np.unique(slot).size)
+        own = rel if b0 + block + 1 >= st.size else rel[:-1]  # the shared last: the next's
+        after = (own - origin) % period_ns - (least - origin)  # lateness, slew-proof
+        late += int(np.count_nonzero(after > period_ns // 2))
+    return GridPeriods(periods=periods, missed=missed, late=late)
 
 
 _DIAG_KEYS = ('ticks', 'period_p99_us', 'jitter_p99_us', 'missed_deadlines',

@@ -268,7 +268,8 @@ class GraphRun:
             from ..nodes.master_replay import make_master_replay
 
             self.replay = make_master_replay(self.plan.master_bag,
-                                             timing=self.rig.common.timing, context=ctx)
+                                             timing=self.rig.common.timing, context=ctx,
+                                             signer=self.plan.signer)
             self.ex.add_node(self.replay)
 
     def _start_nodes(self, ctx: Any) -> None:

@@ -117,7 +117,6 @@ def run_graph(rig: RigParams | None = None, options: RunOptions | None = None,
     try:
         params_file = write_params_file(rig, tmp / 'params.yaml')
         signer = _add_auth(params_file, tmp, allow_external=o.allow_external_commanders,
-                           master_replay=master_bag is not None,
                            slave_external=o.slave == 'external')
         result.params_file = str(params_file)
         bag = Path(o.record_dir).absolute() if o.record_dir is not None else tmp / 'bag'
@@ -174,17 +173,16 @@ def _record(rig: RigParams, o: RunOptions) -> dict[str, str]:
     return record
 
 
-def _add_auth(params_file: Path, tmp: Path, *, allow_external: bool, master_replay: bool,
+def _add_auth(params_file: Path, tmp: Path, *, allow_external: bool,
               slave_external: bool) -> Any:
     """A new run key in ``tmp`` (0600), its path in the params file (nodes/auth.py); the
-    signer for the coordinator. A replayed master's messages carry the tags of the run that
-    recorded them, and an external slave driver tags nothing: their topics are exempt."""
+    signer for the coordinator and a master replay, which re-tags the recording under this
+    key (nodes/master_replay.py). An external slave driver tags nothing: its state is
+    exempt."""
     from ..nodes import auth
 
     key_file = auth.new_key_file(tmp)
-    exempt = [topics.MASTER_STATE.name, topics.MASTER_ACCEL.name] if master_replay else []
-    if slave_external:
-        exempt.append(topics.SLAVE_STATE.name)
+    exempt = [topics.SLAVE_STATE.name] if slave_external else []
     auth.add_to_params_file(params_file, key_file=key_file, allow_external=allow_external,
                             exempt=exempt)
     return auth.Signer(auth.read_key_file(key_file))

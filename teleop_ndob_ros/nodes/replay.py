@@ -75,6 +75,9 @@ class ReplayNode(Node):
     :param restamp: topics (recorded names) whose header stamp (bytes 4..12 of the CDR) is
         rewritten to this node's ROS clock at publish: the realtime master replay, whose
         consumers check stamps against their own clock.
+    :param transform: ``transform(topic, data, now_ns)``: the bytes to publish for a
+        message (after ``restamp``; ``now_ns`` is the ROS time it is sent at): the realtime
+        master replay re-tags (:class:`~.master_replay.Retagger`).
     :raises ReplayError: on a bad option or a topic that cannot be replayed.
     :raises BagReadError: if the bag cannot be read.
     """
@@ -83,7 +86,9 @@ class ReplayNode(Node):
                  node_name: str = 'teleop_replay',
                  on_message: Callable[[BagMessage], None] | None = None,
                  on_note: Callable[[str], None] | None = None,
-                 restamp: Sequence[str] = (), **node_kwargs: Any) -> None:
+                 restamp: Sequence[str] = (),
+                 transform: Callable[[str, bytes, int], bytes] | None = None,
+                 **node_kwargs: Any) -> None:
         self.options = options if options is not None else ReplayOptions()
         self.reader = BagReader(bag)
         try:
@@ -117,6 +122,7 @@ class ReplayNode(Node):
         self._on_note = on_note if on_note is not None else logger.info
         self._restamp = {n for n in self.replay_topics if n.lstrip('/') in
                          {r.lstrip('/') for r in restamp}}
+        self._transform = transform
         self.published: dict[str, int] = dict.fromkeys(self.replay_topics, 0)
         self._since_check: dict[str, int] = dict.fromkeys(self.replay_topics, 0)
         #: Wall seconds playback was held back waiting for acknowledgements.
@@ -348,9 +354,13 @@ class ReplayNode(Node):
                         return
                     name = msg.topic
                     data = msg.data
-                    if name in self._restamp:
-                        sec, nsec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
-                        data = bytes(data[:4]) + STAMP.pack(sec, nsec) + bytes(data[12:])
+                    if name in self._restamp or self._transform is not None:
+                        now_ns = self.get_clock().now().nanoseconds
+                        if name in self._restamp:
+                            sec, nsec = divmod(now_ns, 1_000_000_000)
+                            data = bytes(data[:4]) + STAMP.pack(sec, nsec) + bytes(data[12:])
+                        if self._transform is not None:
+                            data = self._transform(name, bytes(data), now_ns)
                     self._replay_pubs[name].publish(data)
                     self.published[name] += 1
                     self._since_check[name] += 1

@@ -107,7 +107,8 @@ def metrics_vs_anyreader(rig: Any, setup: Any) -> dict[str, float | None]:
     The ratio is of CPU seconds: both are one thread on a file in the page cache, and on a
     shared machine the wall times of two measurements a few seconds apart can differ 3x
     with the load (measured: wall ratios 0.05-0.11 in one minute, CPU ratios steady); the
-    wall times are kept beside it.
+    wall times are kept beside it. ``bag_metrics`` is timed on its second call (the first
+    imports scipy's modules for the bounds: 1.2 s of CPU against 0.4-0.5 s after, measured).
     """
     from ..analysis.metrics import bag_metrics
     from ..analysis.record import record_result
@@ -117,6 +118,9 @@ def metrics_vs_anyreader(rig: Any, setup: Any) -> dict[str, float | None]:
     res = simulate_discrete(setup)
     with tempfile.TemporaryDirectory() as tmp:
         path = record_result(res, rig, Path(tmp) / 'bag', scenario='paper')
+        # once untimed: the modules it imports where used (scipy's for the bounds, ~0.4 s
+        # of CPU) are not its work, as AnyReader's import is outside that timing
+        bag_metrics(path)
         w0, c0 = time.perf_counter(), time.process_time()
         bag_metrics(path)
         metrics_s, metrics_cpu = time.perf_counter() - w0, time.process_time() - c0

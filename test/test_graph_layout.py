@@ -21,6 +21,7 @@ from teleop_ndob_ros.bag import BagReader
 from teleop_ndob_ros.config import load_rig
 from teleop_ndob_ros.core.simulation import simulate_discrete
 from teleop_ndob_ros.graph.calibrate import (
+    REALTIME_SHARE,
     STEPS_PER_HOP,
     estimate,
     missed_periods,
@@ -159,7 +160,7 @@ def test_strict_rate_judges_the_missed_share() -> None:
 
 
 def test_bench_constants_are_there_for_every_layout() -> None:
-    assert set(STEPS_PER_HOP) == set(LAYOUTS)
+    assert set(STEPS_PER_HOP) == set(LAYOUTS) == set(REALTIME_SHARE)
 
 
 # -- runs ---------------------------------------------------------------------------------

@@ -12,11 +12,12 @@ The estimate per layout has two bench constants (``teleop-ndob bench``, docs/per
 * :data:`STEPS_PER_HOP`: lockstep steps/s of the layout times the hop cost of the same bench
   run: how many hop times one full step of the graph takes, a ratio that does not depend on
   the machine's speed;
-* :data:`REALTIME_SHARE`: the share of the lockstep throughput that realtime holds with at
-  most 0.1 % of periods missed (``max_rate_hz / lockstep_steps_per_s``): a timer-driven graph
-  needs headroom for jitter that a lockstep one does not.
+* :data:`REALTIME_SHARE`: per layout, the share of the lockstep throughput that realtime
+  holds with at most 0.1 % of periods missed (``max_rate_hz / lockstep_steps_per_s``): a
+  timer-driven graph needs headroom for jitter that a lockstep one does not, and how much
+  depends on the layout (``single`` runs every timer on one core, ``sides`` on two).
 
-``holds_hz = REALTIME_SHARE * STEPS_PER_HOP[layout] / hop cost``. It is a guide (as good as
+``holds_hz = REALTIME_SHARE[layout] * STEPS_PER_HOP[layout] / hop cost``. It is a guide (as good as
 the machine's load stays what it was during the calibration); the run's figures
 (``missed_pct``) are the measurement.
 """
@@ -32,13 +33,13 @@ from typing import Any
 CALIBRATION_S = 0.3
 #: wait at most this long for the two calibration endpoints to match (s)
 MATCH_TIMEOUT_S = 0.5
-#: per layout: lockstep steps/s x in-process hop cost (s), from the bench
-#: (docs/performance.md, "The rate check")
-STEPS_PER_HOP = {'per-node': 0.016, 'sides': 0.025, 'single': 0.036}
-#: realtime's rate held (<= 0.1 % missed) / lockstep steps/s, from the bench and the quiet
-#: machine's figures (single: 1 kHz held of 3,100 lockstep steps/s; per-node: 500 Hz
-#: missed 0.4 % of 1,400)
-REALTIME_SHARE = 0.3
+#: per layout: lockstep steps/s x in-process hop cost (s), from the quiet bench of
+#: 2026-12-15 (docs/performance.md, "The bench"): 456, 566 and 1,001 steps/s x 14.0 us
+STEPS_PER_HOP = {'per-node': 0.0064, 'sides': 0.0079, 'single': 0.0140}
+#: per layout: realtime's rate held (<= 0.1 % missed) / lockstep steps/s, from the same
+#: bench: sides 250 Hz of 566, single 125 Hz of 1,001; per-node held none of its rungs
+#: (125 Hz: 1.0 %, 250 Hz: 0.17 % missed), so its lowest rung, 125 Hz of 456
+REALTIME_SHARE = {'per-node': 0.27, 'sides': 0.44, 'single': 0.125}
 #: a suggested rate is at most this share of the estimate
 HEADROOM = 0.9
 PING_TOPIC = '_rate_calibration/ping'
@@ -110,8 +111,9 @@ def estimate(hop_us: float, layout: str, rate_hz: float, roundtrips: int,
     """The per-layout estimates from a measured hop cost."""
     holds: dict[str, float | None] = {}
     for name, steps in STEPS_PER_HOP.items():
-        known = steps > 0 and REALTIME_SHARE > 0 and hop_us > 0
-        holds[name] = REALTIME_SHARE * steps / (hop_us * 1e-6) if known else None
+        share = REALTIME_SHARE.get(name, 0.0)
+        known = steps > 0 and share > 0 and hop_us > 0
+        holds[name] = share * steps / (hop_us * 1e-6) if known else None
     return Calibration(hop_us=hop_us, roundtrips=roundtrips, holds_hz=holds, rate_hz=rate_hz,
                        layout=layout, elapsed_s=elapsed_s)
 

@@ -152,7 +152,9 @@ def test_killed_node_ends_the_run_naming_it(timing: str, node: str, tmp_path: Pa
     assert rc == 1, err
     assert f'error: node {node}' in err
     _assert_no_orphans(run.pids)
-    assert _assert_bag_readable(bag) >= 100
+    # how many samples came before the kill depends on how fast the machine ran; that the
+    # bag holds them, readable and in order, does not
+    assert _assert_bag_readable(bag) > 0
     print(f'\n{timing} kill {node}: detected after {1e3 * (t_seen - t_kill):.0f} ms, '
           f'run exited after {t_exit - t_kill:.2f} s')
 

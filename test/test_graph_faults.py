@@ -169,9 +169,11 @@ def test_lockstep_node_that_is_stopped_fails_the_step_naming_it(tmp_path: Path,
     os.kill(pid, signal.SIGSTOP)
     rc, _, err = run.finish(HANG_S)
     assert rc == 1, err
+    # stopped between its two publishes of a step, it owes the state, else the next
+    # step's acceleration: which one depends on where the signal lands
     assert re.search(rf'error: lockstep step \d+ .* stalled for [\d.]+ s: node master_sim '
                      rf'\(pid {pid}\) is stopped \(/proc state T.*waiting for master_sim '
-                     r'\(master/joint_accelerations', err), err
+                     r'\(master/joint_(accelerations|states)', err), err
     _assert_no_orphans(run.pids)
     _assert_bag_readable(tmp_path / 'bag')
 

@@ -53,11 +53,12 @@ def _run(s: object, steps: int, substeps: int = 1) -> list[tuple[tuple[float, ..
 def test_the_compiled_kernels_give_the_bits_of_plain_python(
         monkeypatch: pytest.MonkeyPatch, substeps: int) -> None:
     pytest.importorskip('numba')
+    monkeypatch.setenv('TELEOP_NDOB_JIT', '1')  # compiled, whatever the caller's setting
     s = _setup()
-    monkeypatch.setattr(stacked_rk4, '_JIT', None)
+    monkeypatch.setattr(stacked_rk4.KERNELS, 'active', None)
     compiled = _run(s, 30, substeps)
-    assert stacked_rk4.kernels() is not stacked_rk4.PY_KERNELS
-    monkeypatch.setattr(stacked_rk4, '_JIT', stacked_rk4.PY_KERNELS)
+    assert stacked_rk4.kernels() is not stacked_rk4.KERNELS.plain
+    monkeypatch.setattr(stacked_rk4.KERNELS, 'active', stacked_rk4.KERNELS.plain)
     plain = _run(s, 30, substeps)
     assert compiled == plain  # every float, bit for bit
     assert np.ptp(np.array(plain[-1][1])) > 0.1  # the arms moved

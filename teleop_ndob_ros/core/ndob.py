@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from .errors import CoreError
+from .jit import Kernels
 from .linalg import Mat, Vec, add_c, array_form, join, matvec_c, split, split_mat, sub_c
 from .robot import RobotModel, component_form
 from .validation import FloatArray, as_square, hurwitz_members, require_hurwitz, require_sampled
@@ -138,6 +139,78 @@ class _SpectralDisc:
         return Phi, Gam
 
 
+# -- the array path of one URDF arm (A = I, r = 0): (13), (15) and (10) as kernels ---------
+# Rows of the observer's buffer: the state δ and u₀ of the last update, p and d̂ of the
+# last sample, the torque held, scratch.
+_DELTA, _U0, _P, _DHAT, _TAU, _W0, _W1, _W2 = range(8)
+
+
+def _matvec(A: Any, x: Any, out: Any) -> None:
+    # out = A x, each row summed left to right
+    n = x.shape[0]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s = s + A[i, j] * x[j]
+        out[i] = s
+
+
+def _p_and_drift(L: Any, M: Any, nle: Any, b: Any, C: Any, v: Any, S: Any,
+                 row: int) -> None:
+    # p = L M(q) q̇ (13) into S[_P], and (15)'s drift u₀ = L (C + f + g - p) - L Ṁ q̇ (the
+    # terms without -Lδ and -Lτ) into S[row], as L ((C + f + g - p) - Ṁ q̇), from Pinocchio's
+    # n = C q̇ + g, its Coriolis matrix C_θ (Ṁ = C_θ + C_θᵀ) and the friction f = b ⊙ q̇.
+    n = v.shape[0]
+    w = S[_W0]
+    p = S[_P]
+    _matvec(M, v, w)
+    _matvec(L, w, p)
+    for i in range(n):
+        c = 0.0
+        ct = 0.0
+        for j in range(n):
+            c = c + C[i, j] * v[j]
+            ct = ct + C[j, i] * v[j]
+        w[i] = ((nle[i] + b[i] * v[i]) - p[i]) - (c + ct)
+    _matvec(L, w, S[row])
+
+
+def _drift_kernel(L: Any, M: Any, nle: Any, b: Any, C: Any, v: Any, S: Any) -> None:
+    # reset: p and u₀ of the first sample into S[_P] and S[_U0]
+    _p_and_drift(L, M, nle, b, C, v, S, _U0)
+
+
+def _update_kernel(L: Any, Phi: Any, Gamma: Any, M: Any, nle: Any, b: Any, C: Any, v: Any,
+                   S: Any) -> None:
+    # update_c's step: u₀ of the new sample, u = (u₀_k + u₀_{k+1}) / 2 - L τ_k, then
+    # δ_{k+1} = Φ δ_k + Γ u and d̂_{k+1} = δ_{k+1} + p (10); τ_k in S[_TAU].
+    n = v.shape[0]
+    _p_and_drift(L, M, nle, b, C, v, S, _W1)
+    u0p = S[_U0]
+    u0 = S[_W1]
+    u = S[_W2]
+    d = S[_DELTA]
+    w = S[_W0]
+    _matvec(L, S[_TAU], u)
+    for i in range(n):
+        u[i] = 0.5 * (u0p[i] + u0[i]) - u[i]
+    for i in range(n):
+        x = 0.0
+        y = 0.0
+        for j in range(n):
+            x = x + Phi[i, j] * d[j]
+            y = y + Gamma[i, j] * u[j]
+        w[i] = x + y
+    for i in range(n):
+        d[i] = w[i]
+        u0p[i] = u0[i]
+        S[_DHAT, i] = w[i] + S[_P, i]
+
+
+#: The observer's kernels (core/jit.py): ``(_drift_kernel, _update_kernel)``.
+KERNELS = Kernels((_drift_kernel, _update_kernel), helpers=(_matvec, _p_and_drift))
+
+
 class NonlinearDisturbanceObserver:
     """NDOB (10)-(15) for any n-joint :class:`~teleop_ndob_ros.core.robot.RobotModel`.
 
@@ -174,7 +247,10 @@ class NonlinearDisturbanceObserver:
         self.L = self._check_gain(L)
         self._delta_c: Vec | None = None
         self._u0_prev: Vec | None = None
-        self._mirror: tuple[Vec, Vec, FloatArray, FloatArray] | None = None
+        # The array path keeps δ and u₀ in this buffer (rows _DELTA, _U0, ...); while
+        # _in_buffer the tuples above are stale and _sync_c brings them up to date.
+        self._S = np.zeros((8, self.n)) if self._terms_c is not None else None
+        self._in_buffer = False
         self._estimate_a: tuple[Vec, FloatArray] | None = None  # (d̂ returned, as an array)
 
     # Gains and state live in component form (see :mod:`.linalg`); ``L`` and ``delta`` are
@@ -198,11 +274,22 @@ class NonlinearDisturbanceObserver:
     @property
     def delta(self) -> FloatArray | None:
         """The auxiliary state ``δ`` of (10), N m; None before :meth:`reset`."""
+        self._sync_c()
         return None if self._delta_c is None else join(self._delta_c)
 
     @delta.setter
     def delta(self, value: FloatArray | None) -> None:
+        self._sync_c()
         self._delta_c = None if value is None else split(np.array(value, dtype=float))
+
+    def _sync_c(self) -> None:
+        # the component state from the array path's buffer, when that holds it
+        if self._in_buffer:
+            S = self._S
+            assert S is not None
+            self._delta_c = tuple(S[_DELTA].tolist())
+            self._u0_prev = tuple(S[_U0].tolist())
+            self._in_buffer = False
 
     def _check_gain(self, L: object) -> FloatArray:
         Lm = np.asarray(L, dtype=float)
@@ -241,14 +328,12 @@ class NonlinearDisturbanceObserver:
         return (self._terms_c is not None and type(q[0]) is float and self._L.ndim == 2
                 and self._r is None)
 
-    def _drift_and_p_a(self, q: Vec, qd: Vec) -> tuple[FloatArray, FloatArray]:
-        # _drift_and_p on arrays: the same formula, numpy's products.
-        # ``A.dot(v)`` is numpy's product as ``np.dot(A, v)`` without its dispatch (half the
-        # cost of a 6x6 product here).
-        _, va, M, bias, mdq = self._terms_c(q, qd)  # type: ignore[misc]
-        L = self._L
-        p = L.dot(M.dot(va))
-        return L.dot(bias - p - mdq), p
+    def _drift_and_p_a(self, q: Vec, qd: Vec) -> tuple[Vec, Vec]:
+        # _drift_and_p on arrays (one URDF arm, r = 0): the same formula, in the kernel
+        _, va, M, nle, C, b = self._terms_c(q, qd)  # type: ignore[misc]
+        S = self._S
+        KERNELS.get()[0](self._L, M, nle, b, C, va, S)
+        return tuple(S[_U0].tolist()), tuple(S[_P].tolist())  # type: ignore[index]
 
     def rhs_c(self, delta: Vec, q: Vec, qd: Vec, tau: Vec) -> Vec:
         """``δ̇ = -L δ - (L Ṁ q̇ + (∂r/∂q) q̇) + L (C + f + g - τ - p)``, eq. (15), N m/s."""
@@ -266,9 +351,9 @@ class NonlinearDisturbanceObserver:
         ``δ = d̂ - p(q, q̇)`` (10), so the estimate continues from ``d_hat`` without a jump
         (default 0). Returns the estimate, N m.
         """
+        self._in_buffer = False
         if self._arrays(q):
-            u0a, pa = self._drift_and_p_a(q, qd)
-            u0, p = tuple(u0a.tolist()), tuple(pa.tolist())
+            u0, p = self._drift_and_p_a(q, qd)
         else:
             u0, p = self._drift_and_p(q, qd)
         d0 = tuple([_zero_like(c) for c in p]) if d_hat is None else d_hat
@@ -305,6 +390,7 @@ class NonlinearDisturbanceObserver:
         Phi_c, Gamma_c = disc
         if self._arrays(q):
             return self._update_a(q, qd, tau_held, h_s, disc)
+        self._sync_c()
         u0, p = self._drift_and_p(q, qd)
         u = sub_c(tuple([0.5 * (a + b) for a, b in zip(self._u0_prev, u0)]),
                   matvec_c(self._Lc, tau_held))
@@ -314,36 +400,32 @@ class NonlinearDisturbanceObserver:
 
     def _update_a(self, q: Vec, qd: Vec, tau_held: Vec, h_s: float,
                   disc: tuple[Mat, Mat]) -> Vec:
-        # update_c on arrays (one URDF arm): the same formula, numpy's products.
+        # update_c on arrays (one URDF arm): the same formula, in the kernel, on the buffer
+        # that holds δ and u₀ from one update to the next.
         disc_a = self._disc_a.get(h_s)
         if disc_a is None:
             if len(self._disc_a) >= _DISC_CACHE_SIZE:
                 self._disc_a.clear()
             disc_a = self._disc_a[h_s] = (np.array(disc[0], dtype=float),
                                           np.array(disc[1], dtype=float))
-        Phi, Gamma = disc_a
-        u0, p = self._drift_and_p_a(q, qd)
-        # δ and u₀ of the last update as arrays, while they are the state (reset_c and the
-        # component path replace the tuples, and with them this mirror)
-        mirror = self._mirror
-        if mirror is not None and mirror[0] is self._delta_c and mirror[1] is self._u0_prev:
-            delta_prev, u0_prev = mirror[2], mirror[3]
-        else:
-            delta_prev = np.array(self._delta_c, dtype=float)
-            u0_prev = np.array(self._u0_prev, dtype=float)
-        u = 0.5 * (u0_prev + u0) - self._L.dot(np.array(tau_held, dtype=float))
-        delta = Phi.dot(delta_prev) + Gamma.dot(u)
-        self._delta_c = tuple(delta.tolist())
-        self._u0_prev = tuple(u0.tolist())
-        self._mirror = (self._delta_c, self._u0_prev, delta, u0)
-        d_hat_a = delta + p
+        _, va, M, nle, C, b = self._terms_c(q, qd)  # type: ignore[misc]
+        S = self._S
+        assert S is not None
+        if not self._in_buffer:  # the state the component forms (reset_c) left
+            S[_DELTA] = self._delta_c
+            S[_U0] = self._u0_prev
+            self._in_buffer = True
+        S[_TAU] = tau_held
+        KERNELS.get()[1](self._L, disc_a[0], disc_a[1], M, nle, b, C, va, S)
+        d_hat_a = S[_DHAT]
         d_hat = tuple(d_hat_a.tolist())
         self._estimate_a = (d_hat, d_hat_a)
         return d_hat
 
     def estimate_array(self, d_hat: Vec) -> FloatArray:
         """``d_hat`` (an estimate this observer returned) as an array: the one the array
-        path computed it from when it is the last one, else a conversion."""
+        path computed it from when it is the last one (a view of the buffer, valid until
+        the next update), else a conversion."""
         hit = self._estimate_a
         if hit is not None and hit[0] is d_hat:
             return hit[1]

@@ -26,12 +26,12 @@ alternated three times, load 2-3); 26-28 against 56-69 µs at load 3-5 (2.1-2.5x
 
 from __future__ import annotations
 
-import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
+from .jit import Kernels
 from .validation import FloatArray
 
 # Flags of one arm (``lay[4 + j]``).
@@ -123,30 +123,15 @@ def _advance(Xb: Any, P: Any, lay: Any, a1: Any, a2: Any, stage: int, h: float,
             _arm_torque(Xb, P, lay, j, Xb, dt_next, period)  # Xb: no Jacobian is read
 
 
-#: The kernels as plain Python (same operations, same bits): the reference, and the
-#: fallback without numba.
-PY_KERNELS: tuple[Callable[..., None], Callable[..., None]] = (_torques, _advance)
-_JIT: tuple[Callable[..., None], Callable[..., None]] | None = None
+#: The kernels, compiled by numba on first use (core/jit.py); ``KERNELS.plain`` are the same
+#: as plain Python (same operations, same bits): the reference, and the fallback.
+KERNELS = Kernels((_torques, _advance), helpers=(_arm_torque,))
 
 
-def kernels() -> tuple[Callable[..., None], Callable[..., None]]:
+def kernels() -> tuple[Callable[..., None], ...]:
     """``(_torques, _advance)`` compiled by numba (on first use; cached on disk), or the
     plain Python ones without numba or with ``TELEOP_NDOB_JIT=0``."""
-    global _JIT
-    if _JIT is None:
-        if os.environ.get('TELEOP_NDOB_JIT', '1') == '0':
-            _JIT = PY_KERNELS
-        else:
-            try:
-                import numba
-                from numba.extending import register_jitable
-            except ImportError:  # pragma: no cover - numba is a dependency
-                _JIT = PY_KERNELS
-            else:
-                register_jitable(_arm_torque)  # inlined into both kernels when compiled
-                jit = numba.njit(cache=True, nogil=True)
-                _JIT = (jit(_torques), jit(_advance))
-    return _JIT
+    return KERNELS.get()
 
 
 class _Lane:

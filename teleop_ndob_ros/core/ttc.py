@@ -9,10 +9,11 @@ only with ``d̂`` does substituting
 
 from __future__ import annotations
 
-from typing import cast
+from typing import Any, cast
 
 import numpy as np
 
+from .jit import Kernels
 from .linalg import Vec, add_c, array_form, clip_c, matvec_c, split, split_mat, sub_c
 from .robot import RobotModel, component_form
 from .validation import FloatArray, as_square, hurwitz_members, require_hurwitz, require_sampled
@@ -47,6 +48,33 @@ def validate_tracking_gains(p1: object, p2: object, n: int, h_s: float | None = 
     return P1, P2
 
 
+def _torque_kernel(M: Any, nle: Any, b: Any, q: Any, v: Any, q_m: Any, qd_m: Any,
+                   qdd_m: Any, p1: Any, p2: Any, d_hat: Any, use_d: bool, out: Any) -> None:
+    # (20) on arrays, one URDF arm: τ = (C + f + g + M(q) (q̈_m - p1 ė - p2 e)) - d̂ with
+    # e = q - q_m, C + f + g = n + b ⊙ q̇ (Pinocchio's non-linear effects n, friction b);
+    # the scratch for q̈_m - p1 ė - p2 e is out[n:].
+    n = v.shape[0]
+    for i in range(n):
+        x = 0.0
+        y = 0.0
+        for j in range(n):
+            x = x + p1[i, j] * (v[j] - qd_m[j])
+            y = y + p2[i, j] * (q[j] - q_m[j])
+        out[n + i] = (qdd_m[i] - x) - y
+    for i in range(n):
+        x = 0.0
+        for j in range(n):
+            x = x + M[i, j] * out[n + j]
+        t = (nle[i] + b[i] * v[i]) + x
+        if use_d:
+            t = t - d_hat[i]
+        out[i] = t
+
+
+#: The controller's kernel (core/jit.py): ``(_torque_kernel,)``.
+KERNELS = Kernels((_torque_kernel,))
+
+
 class TrajectoryTrackingController:
     """TTC (20) for any n-joint model.
 
@@ -68,6 +96,7 @@ class TrajectoryTrackingController:
         self._terms_c = (getattr(model, 'state_terms_c', None)
                          if getattr(model, 'array_stage_ready', False) else None)
         self.set_gains(p1, p2)
+        self._out = np.zeros(2 * self.n)  # the array path's τ and scratch
         self.use_observer = use_observer
         self.torque_limit = (None if torque_limit_Nm is None
                              else np.asarray(torque_limit_Nm, dtype=float))
@@ -123,16 +152,14 @@ class TrajectoryTrackingController:
         """
         if self._terms_c is not None and type(q[0]) is float and self.p1.ndim == 2 \
                 and self.p2.ndim == 2:
-            # the same formula on arrays (one URDF arm), numpy's products: ``A.dot(v)`` is
-            # np.dot without its dispatch, an array minus a tuple of floats converts it once
-            qa, va, M, bias, _ = self._terms_c(q, qd)
-            e_a = qa - q_m
-            ed_a = va - qd_m
-            v_a = qdd_m - self.p1.dot(ed_a) - self.p2.dot(e_a)
-            tau_a = bias + M.dot(v_a)
-            if self.use_observer and d_hat is not None:
-                tau_a = tau_a - d_hat
-            tau = tuple(tau_a.tolist())
+            # the same formula on arrays (one URDF arm), in the kernel; tuples of the
+            # master's signals are converted once
+            qa, va, M, nle, _, b = self._terms_c(q, qd)
+            use_d = self.use_observer and d_hat is not None
+            out = self._out
+            KERNELS.get()[0](M, nle, b, qa, va, _array(q_m), _array(qd_m), _array(qdd_m),
+                             self.p1, self.p2, _array(d_hat) if use_d else out, use_d, out)
+            tau = tuple(out[:self.n].tolist())
         else:
             q_m, qd_m, qdd_m = cast(Vec, q_m), cast(Vec, qd_m), cast(Vec, qdd_m)
             e = sub_c(q, q_m)
@@ -146,3 +173,7 @@ class TrajectoryTrackingController:
         return tau
 
     torque = array_form(torque_c)
+
+
+def _array(v: Any) -> FloatArray:
+    return v if type(v) is np.ndarray else np.array(v, dtype=float)

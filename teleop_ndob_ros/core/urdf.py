@@ -383,22 +383,22 @@ class UrdfArm:
         return self._identity
 
     def state_terms_c(self, q: Vec, qd: Vec) -> tuple[FloatArray, FloatArray, FloatArray,
-                                                       FloatArray, FloatArray]:
-        """``(q, q̇, M, C + f + g, Ṁ q̇)`` as arrays at one arm's sample, ``A = I``: CRBA,
-        non-linear effects and the Coriolis matrix, once per sample. The observer and the
-        controller get the same component tuples of a sample: the second asks for them by
-        identity (the tuples are held, so an identity cannot be reused while cached)."""
+                                                       FloatArray, FloatArray, FloatArray]:
+        """``(q, q̇, M, n, C_θ, b)`` as arrays at one arm's sample, ``A = I``: CRBA, the
+        non-linear effects ``n = C q̇ + g`` and Pinocchio's Coriolis matrix ``C_θ``, once per
+        sample, and the friction coefficients ``b`` (zeros without friction): ``C + f + g =
+        n + b ⊙ q̇`` and ``Ṁ q̇ = (C_θ + C_θᵀ) q̇`` are the observer's and controller's kernels'
+        (core/ndob.py, core/ttc.py). The observer and the controller get the same component
+        tuples of a sample: the second asks for them by identity (the tuples are held, so an
+        identity cannot be reused while cached)."""
         hit = self._terms
         if hit is not None and hit[0] is q and hit[1] is qd:
             return hit[2]
         pin = _pin()
         m, d = self.model, self.data
         qa, va = np.array(q, dtype=float), np.array(qd, dtype=float)
-        nle = pin.nonLinearEffects(m, d, qa, va)
-        C = pin.computeCoriolisMatrix(m, d, qa, va)
-        terms = (qa, va, pin.crba(m, d, qa),
-                 nle + self._b_pin * va if self._has_friction else nle,
-                 C.dot(va) + C.T.dot(va))
+        terms = (qa, va, pin.crba(m, d, qa), pin.nonLinearEffects(m, d, qa, va),
+                 pin.computeCoriolisMatrix(m, d, qa, va), self._b_pin)
         self._terms = (q, qd, terms)
         return terms
 

@@ -15,9 +15,10 @@ the graph gives. ``--graph-seconds 60`` (or more) puts the whole case through th
 The graph takes one core (one process, one GIL); what does not need the graph runs beside
 it, on the other core, in one worker process: the offline runs, their bags and metrics, and
 the figures (all from the offline bags, so nothing waits for the graph). At the end the
-demo times a Python loop and projects its own time onto the issue's slow reference machine
-(a 10 M-iteration loop in 1.7-1.9 s) by the loop's wall time, and says when the machine is
-too busy for that to be more than rough.
+demo projects its own time onto the issue's slow reference machine by its own workload (the
+paper rig's offline steps/s here against that machine's bench figure, 11,966), and beside
+it by a bare Python loop (that machine's 10 M iterations in 1.7-1.9 s, an upper estimate);
+it says when the machine is too busy for either to be more than rough.
 
 Run it through ``./scripts/demo`` (which bootstraps .venv). Options pass through, e.g.
 ``./scripts/demo --graph-seconds 60 --layout per-node --graph-both``.
@@ -38,6 +39,9 @@ ROOT = Path(__file__).resolve().parent.parent
 #: projection uses the slow end of its 1.7-1.9 s
 REFERENCE_LOOP_S = 1.9
 REFERENCE_LOOP_RANGE = '1.7-1.9 s'
+#: the same machine's ``teleop-ndob bench`` offline figure (issue 12: 11,966 steps/s, the
+#: paper rig's offline loop, wall): the projection's workload-based scale
+REFERENCE_OFFLINE_STEPS_PER_S = 11_966.0
 #: the demo's goal on that machine, s
 GOAL_S = 120.0
 #: below this share of a core for the timed loop, the projection is called rough
@@ -54,6 +58,22 @@ def loop_seconds(n: int = _LOOP_N) -> tuple[float, float]:
         pass
     scale = 10_000_000 / n
     return (time.perf_counter() - t0) * scale, (time.process_time() - c0) * scale
+
+
+def offline_steps_per_s(duration_s: float = 1.0, repeats: int = 3) -> float:
+    """The paper rig's offline loop, steps/s (wall, best of ``repeats``), as ``teleop-ndob
+    bench`` measures ``offline_steps_per_s``: this machine's speed on the demo's own
+    workload, beside the reference machine's figure."""
+    from teleop_ndob_ros.bench.harness import paper_loop_setup
+    from teleop_ndob_ros.core.simulation import simulate_discrete
+
+    _, setup = paper_loop_setup(duration_s)
+    best = float('inf')
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        simulate_discrete(setup)
+        best = min(best, time.perf_counter() - t0)
+    return setup.steps / best
 
 
 def _case_rig(scenario: str, common: dict[str, Any], use: bool) -> Any:
@@ -201,7 +221,8 @@ def main() -> int:
         offline: Future[dict[str, Any]] = pool.submit(
             _offline_work, args.scenario, common, cases, checks, list(sys.argv),
             str(out / 'figures'))
-        rows = {use: {'label': 'with NDOB' if use else 'without NDOB'} for use in (True, False)}
+        rows: dict[bool, dict[str, Any]] = {
+            use: {'label': 'with NDOB' if use else 'without NDOB'} for use in (True, False)}
         did: list[str] = []
         graph_rates: list[float] = []
         t_graph = 0.0
@@ -242,7 +263,7 @@ def main() -> int:
         pool.shutdown(wait=True, cancel_futures=True)
     table = [rows[True], rows[False]]
     print(format_metrics_table(table))
-    ratio = [b / a for a, b in zip(table[0]['tracking_rms_rad'], table[1]['tracking_rms_rad'])]
+    ratio = [y / x for x, y in zip(table[0]['tracking_rms_rad'], table[1]['tracking_rms_rad'])]
     print('the observer cuts RMS tracking error by ' + ', '.join(f'{r:.0f}x' for r in ratio)
           + ' (joint 1, joint 2)')
     if not whole:
@@ -255,7 +276,8 @@ def main() -> int:
     total = time.perf_counter() - t_start
     print(f'demo: {"; ".join(did)}; the graph waited {wait_s:.1f} s for the worker; '
           f'{total:.0f} s in all')
-    _print_projection(total, t_graph, graph_rates, loop_before, loop_seconds())
+    _print_projection(total, t_graph, graph_rates, loop_before, loop_seconds(),
+                      offline_steps_per_s())
     return 0
 
 
@@ -264,24 +286,30 @@ def _verdict(projected: float) -> str:
 
 
 def _print_projection(total: float, t_graph: float, rates: list[float],
-                      loop_before: tuple[float, float], loop_after: tuple[float, float]
-                      ) -> None:
-    """This machine's loop speed and the demo's time scaled to the reference machine by the
-    loop's wall time; the loop's CPU time says how busy the machine is (the share of a core
-    this process got), and a busy machine makes the projection rough."""
+                      loop_before: tuple[float, float], loop_after: tuple[float, float],
+                      offline_rate: float) -> None:
+    """The demo's time scaled to the reference machine two ways: by the paper rig's offline
+    loop (the demo's own workload; its steps/s here against the reference machine's bench
+    figure), which gives the verdict, and by a bare ``for`` loop (an upper estimate: the
+    reference loop's 1.7-1.9 s does not say how it was written, and a loop in a function,
+    timed here, runs 1.5-2x faster than one at module level). The loop's CPU time says how
+    busy the machine is (the share of a core this process got); a busy machine makes both
+    rough."""
     wall = (loop_before[0] + loop_after[0]) / 2
     cpu = (loop_before[1] + loop_after[1]) / 2
-    scale = REFERENCE_LOOP_S / wall
+    loop_scale = REFERENCE_LOOP_S / wall
+    scale = offline_rate / REFERENCE_OFFLINE_STEPS_PER_S
     share = cpu / wall
-    print(f'demo: a 10 M-iteration Python loop takes {wall:.2f} s here now ({loop_before[0]:.2f}'
-          f' s at the start, {loop_after[0]:.2f} s at the end); the slow reference machine '
-          f'(issue 12) {REFERENCE_LOOP_RANGE}: it is {scale:.1f}x slower (at '
-          f'{REFERENCE_LOOP_S} s)')
+    print(f"demo: the paper rig's offline loop runs {offline_rate:,.0f} steps/s here now, the "
+          f"slow reference machine's bench {REFERENCE_OFFLINE_STEPS_PER_S:,.0f} (issue 12): "
+          f'it is {scale:.1f}x slower; a 10 M-iteration loop in a function takes {wall:.2f} s '
+          f'here ({loop_before[0]:.2f} s at the start, {loop_after[0]:.2f} s at the end), '
+          f'{REFERENCE_LOOP_RANGE} there: {loop_scale:.1f}x at {REFERENCE_LOOP_S} s')
     graph = ', '.join(f'{r:,.0f} steps/s here, about {r / scale:,.0f} there' for r in rates)
     projected = total * scale
     print(f'demo: graph {graph}; the demo {total:.0f} s here ({t_graph:.0f} s of it the '
-          f'graph) -> about {projected:.0f} s there, '
-          f'{"within" if projected < GOAL_S else "over"} the {GOAL_S:.0f} s goal')
+          f'graph) -> about {projected:.0f} s there ({total * loop_scale:.0f} s by the bare '
+          f'loop), {_verdict(projected)}')
     if share < BUSY_SHARE:
         print(f'demo: this machine is busy (the loop got {share:.0%} of a core): the '
               'projection is rough; run the demo on a quiet machine for the figure')

@@ -302,7 +302,7 @@ def _print_projection(total: float, t_graph: float, rates: list[float],
     share = cpu / wall
     print(f"demo: the paper rig's offline loop runs {offline_rate:,.0f} steps/s here now, the "
           f"slow reference machine's bench {REFERENCE_OFFLINE_STEPS_PER_S:,.0f} (issue 12): "
-          f'it is {scale:.1f}x slower; a 10 M-iteration loop in a function takes {wall:.2f} s '
+          f'{scale:.1f}x its speed here; a 10 M-iteration loop in a function takes {wall:.2f} s '
           f'here ({loop_before[0]:.2f} s at the start, {loop_after[0]:.2f} s at the end), '
           f'{REFERENCE_LOOP_RANGE} there: {loop_scale:.1f}x at {REFERENCE_LOOP_S} s')
     graph = ', '.join(f'{r:,.0f} steps/s here, about {r / scale:,.0f} there' for r in rates)

@@ -7,8 +7,9 @@ Lockstep, like slave_sim: the state of sample 0 on ``/clock`` k = 0, state k+1 o
 while k+1 <= N. State 0 waits until ``slave/joint_states`` is matched with its
 :data:`SUBSCRIBERS` (ndob, ttc, master_sim for its start, the recorder): a volatile sample
 published before a subscriber matched is lost to it, and lockstep would wait for it forever.
-Run as ``python test/_standin_driver.py PARAMS_FILE`` with ``ROS_DOMAIN_ID``
-set; on SIGINT it prints ``commands <n>`` on stdout and exits 0. :func:`standin_driver` runs
+Run as ``python test/_standin_driver.py PARAMS_FILE [NAN_AT]`` with ``ROS_DOMAIN_ID``
+set (``NAN_AT``: the state of that sample carries a NaN position, as a faulty encoder
+would); on SIGINT it prints ``commands <n>`` on stdout and exits 0. :func:`standin_driver` runs
 it so for the length of a ``with`` block.
 """
 
@@ -46,8 +47,9 @@ _NS = 1_000_000_000
 
 
 class StandinDriver(Node):
-    def __init__(self, common: dict, **kwargs: object) -> None:
+    def __init__(self, common: dict, nan_at: int | None = None, **kwargs: object) -> None:
         super().__init__('standin_driver', **kwargs)
+        self.nan_at = nan_at
         self.joints = list(common.get('joints', ['joint1', 'joint2']))
         self.period_ns = round(1e9 / float(common.get('rate_hz', 1000.0)))
         self.start_ns = round(float(common.get('start_time_s', 1.0)) * 1e9)
@@ -72,6 +74,8 @@ class StandinDriver(Node):
                                                            _NS)
         m.name = self.joints[::-1]
         m.position = self.q[::-1].tolist()
+        if k == self.nan_at:
+            m.position[0] = float('nan')
         m.velocity = self.qd[::-1].tolist()
         m.effort = effort[::-1].tolist()
         self.state_pub.publish(m)
@@ -103,7 +107,8 @@ class StandinDriver(Node):
 def main(argv: list[str]) -> int:
     params = yaml.safe_load(Path(argv[1]).read_text())
     rclpy.init()
-    node = StandinDriver(params['/**']['ros__parameters'])
+    node = StandinDriver(params['/**']['ros__parameters'],
+                         nan_at=int(argv[2]) if len(argv) > 2 else None)
     from rclpy.executors import SingleThreadedExecutor
 
     ex = SingleThreadedExecutor()
@@ -122,14 +127,16 @@ def main(argv: list[str]) -> int:
 
 @contextmanager
 def standin_driver(rig: RigParams, tmp_path: Path, domain_id: int,
-                   timeout_s: float = 60.0) -> Iterator[dict[str, Any]]:
+                   timeout_s: float = 60.0, nan_at: int | None = None
+                   ) -> Iterator[dict[str, Any]]:
     """This driver in its own process on ``domain_id`` (``rig``'s params file in
     ``tmp_path``) for the block; on leaving it gets SIGINT, and the yielded dict gets
-    ``stdout`` and ``returncode``."""
+    ``stdout`` and ``returncode``. ``nan_at``: the sample whose state has a NaN position."""
     params = write_params_file(rig, tmp_path / 'params.yaml')
     env = {**os.environ, 'ROS_DOMAIN_ID': str(domain_id),
            'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
-    driver = subprocess.Popen([sys.executable, __file__, str(params)], env=env,
+    extra = [] if nan_at is None else [str(nan_at)]
+    driver = subprocess.Popen([sys.executable, __file__, str(params), *extra], env=env,
                               stdout=subprocess.PIPE, text=True)
     out: dict[str, Any] = {}
     try:

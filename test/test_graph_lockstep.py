@@ -135,6 +135,27 @@ def test_external_slave_standin_driver(tmp_path: Path, domain_id: int) -> None:
                                           r.topics[t].message_count}
 
 
+def test_a_refused_sample_ends_the_lockstep_step_naming_the_refusal(tmp_path: Path,
+                                                                    domain_id: int) -> None:
+    """A driver's state with a NaN position is refused by the NDOB and the TTC; in lockstep
+    that sample is sent once, so the step waits for an estimate that never comes. The run
+    ends at that step with the refusal (node, topic, reason, value), not a wait for ever;
+    nothing reaches the slave for that step."""
+    rig = _rig(duration_s=0.5, t_from_s=0.2)
+    bad_k = 20
+    with standin_driver(rig, tmp_path, domain_id, nan_at=bad_k) as driver:
+        res = run_graph(rig, slave='external', domain_id=domain_id,
+                        record_dir=tmp_path / 'nan', quiet=True, step_timeout_s=1.0)
+    assert not res.ok
+    assert res.error is not None
+    assert f'lockstep step {bad_k} ' in res.error, res.error
+    assert 'cannot complete: ndob refused its input on slave/joint_states (non_finite)' \
+        in res.error, res.error
+    assert 'nan' in res.error.lower()
+    assert res.failed_node == 'ndob'
+    assert f'commands {bad_k}' in driver['stdout']  # commands 0 … k-1: none for sample k
+
+
 def test_lockstep_without_the_observer_records_every_estimate(tmp_path: Path) -> None:
     """With `--no-ndob` the TTC does not wait for the estimate; the coordinator does, so
     `ndob` cannot fall behind and drop slave samples from its depth-1 input (a 60 s run

@@ -26,7 +26,7 @@ from typing import Any
 from .. import topics
 from ..bag.errors import BagError
 from ..bag.writer import RUN_RECORD_NAME
-from ..core.grid import SampleGrid
+from ..core.grid import NS_PER_S, SampleGrid
 from ..nodes.coordinator import CoordinatorNode, blame, chain
 from ..nodes.security import security_requested
 from ..params import NODE_NAMES, RigParams
@@ -624,6 +624,13 @@ class GraphRun:
             reasons = ', '.join(f'{r}: {n}' for r, n in sorted(coord.rejected.items()))
             waiting += (f'; messages on {topics.SLAVE_COMMAND.name} not from the rig '
                         f'were ignored ({reasons})')
+        refused = self._refused_now(node, coord.k)
+        if refused is not None:
+            result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) cannot complete: '
+                            f'{refused}; in lockstep that sample is sent once, so the step '
+                            f'would wait for ever (waiting for {waiting})')
+            result.failed_node = node
+            return None
         stopped = [(p, st) for p in self.procs if (st := proc_state(p.pid)) in STOPPED]
         if stopped:
             p, st = stopped[0]
@@ -643,6 +650,26 @@ class GraphRun:
                 self._blame_missing(missing)
                 return None
         return waiting
+
+    def _refused_now(self, node: str, k: int) -> str | None:
+        """What ``node`` (the one step ``k`` waits for) refused for its content at this step
+        or the one before (a sample can arrive before its ``/clock``), from the status it
+        publishes at once on a refusal (nodes/diagnostics.py); None when it refused nothing
+        then. A stranger's messages refused for their tag never count, nor do the other
+        reasons in ``nodes.safety.NON_BLOCKING_REASONS``."""
+        assert self.coord is not None
+        vals = self.diag_tap.latest.get(node)
+        if not vals or 'refused.sim_time_s' not in vals:
+            return None
+        try:
+            at_ns = round(float(vals['refused.sim_time_s']) * NS_PER_S)
+        except ValueError:
+            return None
+        grid = self.coord.grid
+        if at_ns < grid.start_ns + (k - 1) * grid.period_ns:
+            return None
+        return (f"{node} refused its input on {vals.get('refused.topic', '?')} "
+                f"({vals.get('refused.reason', '?')}): {vals.get('refused.detail', '')}")
 
     def _drain(self) -> None:
         """Lockstep: wait until the recorder holds sample N of every chain topic."""

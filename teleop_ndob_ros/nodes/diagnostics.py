@@ -11,6 +11,8 @@ each of its publishers) lets it see, before stepping, that every pair is connect
 from __future__ import annotations
 
 import contextlib
+import math
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -28,6 +30,9 @@ DIAGNOSTICS_PERIOD_S = 0.5
 #: lockstep, before the first /clock: diagnostics this often (s), so the runner can see
 #: that every publisher of the node is matched (``matched.<topic>``) before stepping.
 READY_PERIOD_S = 0.25
+#: lockstep: an input refused for its content is published at once, then at most this
+#: often (wall s): the runner ends a step that waits for that input (graph/run.py).
+REFUSAL_PERIOD_S = 0.2
 
 
 class DiagnosedNode(ClockedNode):
@@ -92,6 +97,16 @@ class DiagnosedNode(ClockedNode):
             return
         self.publish_diagnostics()
 
+    def on_refusal(self) -> None:
+        # lockstep: the step this input belonged to waits for it; say so now, not at the
+        # next whole second of sim time (which that step would never reach)
+        if not self.lockstep:
+            return
+        now = time.monotonic()
+        if now - self.__dict__.get('_refusal_said', -math.inf) >= REFUSAL_PERIOD_S:
+            self._refusal_said = now
+            self.publish_diagnostics()
+
     def on_clock_done(self, k: int) -> None:
         if k > 0 and k % self._diag_every_k == 0:
             self.publish_diagnostics()
@@ -118,6 +133,11 @@ class DiagnosedNode(ClockedNode):
         for topic, pub in self.__dict__.get('_matched_pubs', {}).items():
             values[f'matched.{topic}'] = str(pub.get_subscription_count())
         values.update({k: str(v) for k, v in sorted(self.rejected.items())})
+        if self.last_refusal is not None:
+            topic, reason, detail, at_ns = self.last_refusal
+            values.update({'refused.topic': topic, 'refused.reason': reason,
+                           'refused.detail': detail,
+                           'refused.sim_time_s': f'{at_ns / NS_PER_S:.9f}'})
         if final:
             values['final'] = 'true'
         if self.fatal_error is not None:

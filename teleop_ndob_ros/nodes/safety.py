@@ -30,6 +30,13 @@ from .parameters import LiveParameters
 FUTURE_TOLERANCE_S = 0.05
 #: a warning for the same (topic, reason) is logged at most this often (s).
 WARN_THROTTLE_S = 1.0
+#: rejections that cannot be of the sample a lockstep step waits for: a stranger's message
+#: (refused for its tag; the rig's own messages carry the run's), one at a stamp the node
+#: already took or is past, one before the run started. Any other reason refuses the content
+#: of a sample, and in lockstep, where each sample is sent once, the step it belongs to
+#: cannot complete (graph/run.py ends it, naming the refusal).
+NON_BLOCKING_REASONS = frozenset({'unauthenticated', 'replayed', 'stamp_repeat',
+                                  'stamp_backwards', 'not_started'})
 
 
 class SafeNode(LiveParameters):
@@ -48,6 +55,10 @@ class SafeNode(LiveParameters):
         self.fatal_error: str | None = None
         self.fatal_future: Future = Future()  # type: ignore[no-untyped-call]
         self.rejected: dict[str, int] = {}
+        #: the last input refused for its content (a reason not in
+        #: :data:`NON_BLOCKING_REASONS`): topic, reason, the message naming value and
+        #: expectation, the node's time (ns)
+        self.last_refusal: tuple[str, str, str, int] | None = None
         self.counters: dict[str, int] = {}
         self._warned: dict[tuple[str, str], tuple[float, int]] = {}
 
@@ -92,6 +103,13 @@ class SafeNode(LiveParameters):
         key = f'rejected.{topic}.{reason}'
         self.rejected[key] = self.rejected.get(key, 0) + 1
         self.warn_throttled((topic, reason), f'dropped a message on {topic}: {detail}')
+        if reason not in NON_BLOCKING_REASONS:
+            self.last_refusal = (topic, reason, detail, self.sim_now_ns)
+            self.on_refusal()
+
+    def on_refusal(self) -> None:
+        """An input was refused for its content (:attr:`last_refusal`); :mod:`.diagnostics`
+        says so at once in lockstep."""
 
     def warn_throttled(self, key: tuple[str, str], message: str, *, error: bool = False
                        ) -> None:

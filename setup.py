@@ -20,6 +20,7 @@ INSTALL_REQUIRES = [
     'matplotlib==3.11.2',
     'pin==4.1.0',  # Pinocchio: rigid-body dynamics of URDF arms (core/urdf.py)
     'example-robot-data==6.0.0',  # URDFs of real robots: robot.example
+    'threadpoolctl==3.8.0',  # one BLAS thread for the core's small matrices (core/blas.py)
     'numba==0.68.1',  # the URDF arms' RK4 stage kernels (core/stacked_rk4.py); llvmlite 0.50.0
     'foxglove-sdk==0.30.3',  # run --view: the Foxglove WebSocket server (view/server.py)
 ]

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import sys
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -35,6 +36,10 @@ from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
+# Before numpy and scipy load their OpenBLAS (in this process, which runs the graph, and in
+# the spawned worker, which inherits it): one thread, as the teleop-ndob command does
+# (teleop_ndob_ros/core/blas.py).
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 #: the issue's slow reference machine (issue 12): a 10 M-iteration ``for`` loop, s; the
 #: projection uses the slow end of its 1.7-1.9 s
 REFERENCE_LOOP_S = 1.9

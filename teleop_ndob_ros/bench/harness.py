@@ -36,7 +36,6 @@ one run's order over several files.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import dataclasses
 import json
 import math
@@ -52,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from ..core.batch import BatchResult, simulate_batch
+from ..core.blas import one_blas_thread
 from ..core.robot import TwoLinkArm
 from ..core.simulation import LoopSetup, simulate_discrete
 
@@ -85,36 +85,15 @@ MAX_RATE_MIN_PERIODS = 3000
 
 
 # -- environment --------------------------------------------------------------------------
-_BLAS_SETTERS = ('openblas_set_num_threads', 'scipy_openblas_set_num_threads',
-                 'scipy_openblas_set_num_threads64_', 'openblas_set_num_threads64_')
-
-
 def limit_blas_threads(n: int = 1) -> int:
-    """Set every loaded OpenBLAS to ``n`` threads; returns how many libraries were set.
+    """Every BLAS loaded now (numpy's and scipy's OpenBLAS: ``scipy.linalg`` is imported
+    first so that its library is among them) at ``n`` threads for the rest of the process
+    (threadpoolctl); returns how many libraries were set. Why: ``core/blas.py``."""
+    import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS)
+    from threadpoolctl import threadpool_info, threadpool_limits
 
-    The loop does no BLAS work, but the setup does (``expm`` of a batch of gains, ``eig``
-    for Hurwitz checks), and on a busy 2-core machine OpenBLAS's spinning worker threads
-    turn a 10 ms batched ``expm`` into seconds (measured: 0.02 s to 7 s run to run).
-    """
-    done = 0
-    try:
-        maps = Path('/proc/self/maps').read_text().splitlines()
-    except OSError:
-        return 0
-    libs = sorted({line.split()[-1] for line in maps if 'openblas' in line.lower()
-                   and line.split()[-1].startswith('/')})
-    for path in libs:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in _BLAS_SETTERS:
-            fn = getattr(lib, name, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                done += 1
-                break
-    return done
+    threadpool_limits(limits=n, user_api='blas')
+    return sum(1 for lib in threadpool_info() if lib.get('user_api') == 'blas')
 
 
 def machine_info() -> dict[str, Any]:
@@ -304,11 +283,12 @@ def measure_offline(duration_s: float, naive_duration_s: float, repeats: int = 2
     _, core_setup = paper_loop_setup(duration_s)
     _, naive_setup = paper_loop_setup(naive_duration_s)
     best = {'core_w': math.inf, 'core_c': math.inf, 'naive_w': math.inf, 'naive_c': math.inf}
-    for _ in range(repeats):
-        w, c = _timed(lambda: simulate_discrete(core_setup))
-        best['core_w'], best['core_c'] = min(best['core_w'], w), min(best['core_c'], c)
-        w, c = _timed(lambda: NaiveLoop(naive_setup).run())
-        best['naive_w'], best['naive_c'] = min(best['naive_w'], w), min(best['naive_c'], c)
+    with one_blas_thread():  # the baseline under the core's BLAS setting (core/blas.py)
+        for _ in range(repeats):
+            w, c = _timed(lambda: simulate_discrete(core_setup))
+            best['core_w'], best['core_c'] = min(best['core_w'], w), min(best['core_c'], c)
+            w, c = _timed(lambda: NaiveLoop(naive_setup).run())
+            best['naive_w'], best['naive_c'] = min(best['naive_w'], w), min(best['naive_c'], c)
     core_n, naive_n = core_setup.steps, naive_setup.steps
     out = {'offline_steps_per_s': core_n / best['core_w'],
            'offline_steps_per_s_cpu': core_n / max(best['core_c'], 1e-9),

@@ -25,6 +25,9 @@ def _interrupted_while_starting(_signum: int, _frame: object) -> None:
 AS_COMMAND = os.path.basename(sys.argv[0]) == 'teleop-ndob' or sys.argv[0] == '-m'
 if AS_COMMAND:
     signal.signal(signal.SIGINT, _interrupted_while_starting)
+    # Before numpy and scipy load their OpenBLAS: one thread (core/blas.py: every matrix
+    # here is small, and an idle worker spins on the other core after each call)
+    os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 
 
 def imports_done() -> None:

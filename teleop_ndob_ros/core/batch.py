@@ -38,6 +38,7 @@ from .batch_members import (
     members_from_arrays,
     stack_profiles,
 )
+from .blas import with_one_blas_thread
 from .errors import CoreError
 from .grid import SampleGrid
 from .limits import JointLimitError
@@ -189,6 +190,7 @@ class _MetricSink:
         return np.array(self._b(acc))
 
 
+@with_one_blas_thread
 def simulate_batch(setups: LoopSetup | Sequence[LoopSetup], *, t_from_s: float = 0.0,
                    record: bool = False, **member_arrays: Any) -> BatchResult:
     """Run a batch of closed loops at once; member ``i`` equals

@@ -28,6 +28,7 @@ from typing import Protocol
 import numpy as np
 
 from .bilateral import BilateralMaster, FeedbackSetup
+from .blas import with_one_blas_thread
 from .errors import DivergenceError, OutOfRangeError
 from .grid import SampleGrid
 from .human import HumanArm, intended_path
@@ -312,6 +313,7 @@ class _Recorder:
             f'master x = {list(x_m)} (limit |x| <= {lim})')
 
 
+@with_one_blas_thread
 def simulate_discrete(setup: LoopSetup) -> SimResult:
     """The sampled loop, exactly as the lockstep graph runs it (see module docstring)."""
     n = setup.slave.n
@@ -339,6 +341,7 @@ def simulate_discrete(setup: LoopSetup) -> SimResult:
     return res
 
 
+@with_one_blas_thread
 def simulate_continuous(setup: LoopSetup, *, rtol: float = 1e-10,
                         atol: float = 1e-10) -> SimResult:
     """The continuous-time closed loop (no sampling, no delay), sampled at the same times."""

@@ -13,6 +13,7 @@
     start_time_s: 1.0
     duration_s: 60.0
     t_from_s: 10.0
+    rt_priority: 0               # realtime: SCHED_FIFO priority of the rig processes, e.g. 50 (0: normal scheduler)
 
 human_force:
   ros__parameters:

@@ -139,6 +139,9 @@ class CommonParams:
     duration_s: float = _f(60.0, 'run length (s)', range=(1e-3, 1e6))
     t_from_s: float = _f(10.0, 'metrics skip the transient before this time (s)',
                          range=(0.0, 1e6))
+    rt_priority: int = _f(0, 'realtime: SCHED_FIFO priority of every thread of the rig '
+                          "processes (as ros2_control's thread_priority, e.g. 50); 0: the "
+                          'normal scheduler (nodes/rt.py)', range=(0, 99))
 
 
 def _core_field(dc: type, name: str) -> Any:

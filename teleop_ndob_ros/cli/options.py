@@ -169,6 +169,8 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
         common['t_from_s'] = args.t_from
     if getattr(args, 'timing', None) is not None:
         common['timing'] = args.timing
+    if getattr(args, 'rt_priority', None) is not None:
+        common['rt_priority'] = args.rt_priority
     overrides: dict[str, dict[str, Any]] = {'common': common}
     if getattr(args, 'no_ndob', False):
         overrides['ttc'] = {'use_observer': False}

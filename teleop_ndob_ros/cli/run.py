@@ -48,6 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    '(docs/performance.md)')
     p.add_argument('--single-process', action='store_true',
                    help='the same as --layout single')
+    p.add_argument('--rt-priority', type=at.bounded_int(0, 99), default=None, metavar='N',
+                   help='realtime: SCHED_FIFO priority of the rig processes, as '
+                   "ros2_control's thread_priority, e.g. 50 (default: common.rt_priority, 0: "
+                   'the normal scheduler; docs/performance.md, "Realtime priority")')
     p.add_argument('--hosts', choices=('one', 'netns'), default='one',
                    help='netns: the master side and the slave side in two network '
                    'namespaces joined by a veth (root; default layout sides: '

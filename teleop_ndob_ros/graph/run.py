@@ -27,7 +27,9 @@ from .. import topics
 from ..bag.errors import BagError
 from ..bag.writer import RUN_RECORD_NAME
 from ..core.grid import NS_PER_S, SampleGrid
+from ..nodes.base import realtime_priority
 from ..nodes.coordinator import CoordinatorNode, blame, chain
+from ..nodes.rt import RT_PRIORITY_ENV, RUNNER_PRIORITY_BELOW, refusal_hint, set_fifo
 from ..nodes.security import security_requested
 from ..params import NODE_NAMES, RigParams
 from .calibrate import calibrate, missed_text, rate_record
@@ -141,6 +143,7 @@ class GraphRun:
 
         from ..nodes.security import RUN_ENCLAVE, security_requested
 
+        self._runner_priority()
         ctx = Context()
         rclpy.init(context=ctx, domain_id=self.result.domain_id,
                    args=(['--ros-args', '--enclave', RUN_ENCLAVE] if security_requested()
@@ -283,8 +286,12 @@ class GraphRun:
                 self.in_process[name] = node
                 self.ex.add_node(node)
                 result.node_exit_codes[name] = None
+            # the nodes' process is this one: realtime priority for it (nodes/rt.py)
+            realtime_priority(list(self.in_process.values()))
         else:
             env = child_env(result.domain_id, plan.tmp / 'logs')
+            if self._rt_priority() > 0:  # taken before rclpy starts a thread (nodes/rt.py)
+                env[RT_PRIORITY_ENV] = str(self._rt_priority())
             if plan.hosts is not None:  # two hosts (graph/netns.py): Fast DDS over the veth
                 from .netns import dds_env
 
@@ -307,6 +314,27 @@ class GraphRun:
             for n in p.nodes:
                 self.progress.say(f'{n}: pid {p.pid}')
         self.progress.say(f'params file {plan.params_file}')
+
+    def _rt_priority(self) -> int:
+        # the nodes' SCHED_FIFO priority: realtime runs only (0: the normal scheduler)
+        c = self.rig.common
+        return c.rt_priority if c.timing == 'realtime' else 0
+
+    def _runner_priority(self) -> None:
+        # Realtime at SCHED_FIFO: this process too, before rclpy starts its threads (they
+        # inherit it). With the nodes in other processes it runs below them (the recorder's
+        # threads, the coordinator), so a node's tick preempts a chunk being compressed and
+        # the recorder still preempts everything at normal priority: left on the normal
+        # scheduler it was starved and lost messages (5 s at 1 kHz in sides: 255 of 5,004
+        # on a topic). With the nodes in this process, at their priority.
+        prio = self._rt_priority()
+        if prio <= 0:
+            return
+        if not self.result.single_process:
+            prio = max(1, prio - RUNNER_PRIORITY_BELOW)
+        _done, why = set_fifo(prio)
+        if why is not None:
+            self.progress.line(f'run: warning: {refusal_hint(prio, why)}')
 
     def _cpu_now(self) -> dict[str, float]:
         cpu = {p.name: c for p in self.procs if (c := p.cpu_s()) is not None}

@@ -89,6 +89,25 @@ def run_node(node_class: type[RigNode], args: list[str] | None = None) -> int:
     return run_nodes([node_class], args, name=node_class.node_name)
 
 
+def realtime_priority(nodes: Sequence[Any]) -> None:
+    """A realtime run's process (its nodes' ``common.timing``): every thread at
+    ``SCHED_FIFO`` ``common.rt_priority`` (nodes/rt.py), said in the first node's log: one
+    info line, or one warning when the system refused."""
+    from .rt import refusal_hint, set_fifo
+
+    if not nodes:
+        return
+    common = nodes[0].common
+    if common.timing != 'realtime' or common.rt_priority <= 0:
+        return
+    done, why = set_fifo(common.rt_priority)
+    log = nodes[0].get_logger()
+    if why is None:
+        log.info(f'SCHED_FIFO priority {common.rt_priority} on {done} threads')
+    else:
+        log.warning(refusal_hint(common.rt_priority, why))
+
+
 def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = None, *,
               name: str) -> int:
     """The Jazzy ``main`` idiom for the nodes of one process, in one EventsExecutor;
@@ -105,6 +124,7 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
     from rclpy.signals import SignalHandlerOptions
     from rclpy.task import Future
 
+    from .rt import priority_from_env, set_fifo
     from .security import security_refusal
 
     refusal = security_refusal()  # SROS2 asked of an install without it (docs/security.md)
@@ -117,6 +137,9 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
     def on_signal(signum: int, _frame: Any) -> None:
         stop.append(signum)
 
+    early = priority_from_env()
+    if early:  # a realtime run's process: before rclpy starts a thread (nodes/rt.py)
+        set_fifo(early)
     own_signals = True
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -134,6 +157,7 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
             node = node_class()
             nodes.append(node)
             executor.add_node(node)
+        realtime_priority(nodes)
         # Any node's fatal error stops the process: the runner sees the exit, and the
         # node's log line names it.
         any_fatal: Future = Future()  # type: ignore[no-untyped-call]

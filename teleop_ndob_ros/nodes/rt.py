@@ -1,0 +1,72 @@
+"""Realtime scheduling of a rig process: ``SCHED_FIFO`` for every thread, as ros2_control's
+controller manager does for its loop (its ``thread_priority`` parameter).
+
+With ``common.rt_priority`` N > 0 (``run --rt-priority N``; 0, the default, keeps the normal
+scheduler) a realtime run's node processes take ``SCHED_FIFO`` N before rclpy starts a
+thread (the runner passes N in :data:`RT_PRIORITY_ENV`), so every thread inherits it: the
+executor's, the middleware's. The runner takes N - :data:`RUNNER_PRIORITY_BELOW` (its
+recorder and coordinator; with the nodes in its own process, N). A period's tick, its
+messages and their delivery then preempt everything at normal priority. Measured here at
+1 kHz in ``sides`` (docs/performance.md, "Realtime priority"): 14-28 % of the periods
+missed on the normal scheduler, 1-6 % at ``SCHED_FIFO``, on a shared 2-core host.
+
+Without the permission (``CAP_SYS_NICE``, or an ``rtprio`` limit in
+``/etc/security/limits.conf``, as ros2_control's documentation sets up) the process says so
+in one warning and runs on the normal scheduler. The kernel's realtime throttling
+(``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) keeps a runaway FIFO thread from
+taking a whole core.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: the environment variable the runner gives a realtime run's node processes: the priority
+#: to take before rclpy starts a thread, so that every thread it starts inherits it
+RT_PRIORITY_ENV = 'TELEOP_NDOB_RT_PRIORITY'
+#: the runner (recorder, coordinator) runs this far below the nodes' priority, at
+#: SCHED_FIFO too (graph/run.py): a node's tick preempts it, and it preempts everything at
+#: normal priority, so the recorder is never starved.
+RUNNER_PRIORITY_BELOW = 10
+
+
+def set_fifo(priority: int) -> tuple[int, str | None]:
+    """Every thread of this process at ``SCHED_FIFO`` ``priority``: ``(threads set, None)``,
+    or ``(0, why not)`` when the scheduler refused (nothing is changed then)."""
+    if not hasattr(os, 'sched_setscheduler'):  # pragma: no cover - not Linux
+        return 0, 'this system has no SCHED_FIFO (os.sched_setscheduler)'
+    try:
+        tids = [int(t.name) for t in Path('/proc/self/task').iterdir()]
+    except OSError:  # pragma: no cover - no /proc: this thread only
+        tids = [0]
+    param = os.sched_param(priority)
+    done = 0
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except OSError as exc:
+            if done == 0:
+                return 0, f'{exc.strerror or exc}'
+            continue
+        done += 1
+    return done, None
+
+
+def priority_from_env() -> int:
+    """:data:`RT_PRIORITY_ENV` as a priority (0 when unset or not 1-99)."""
+    try:
+        prio = int(os.environ.get(RT_PRIORITY_ENV, '0'))
+    except ValueError:
+        return 0
+    return prio if 1 <= prio <= 99 else 0
+
+
+def refusal_hint(priority: int, why: str) -> str:
+    """The one warning of a process that could not take SCHED_FIFO."""
+    return (f'could not enable SCHED_FIFO priority {priority} ({why}): running on the normal '
+            'scheduler, so periods may be missed under load; allow realtime priority with '
+            "an 'rtprio' limit in /etc/security/limits.conf or CAP_SYS_NICE, or set "
+            'common.rt_priority: 0 to not ask')

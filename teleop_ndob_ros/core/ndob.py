@@ -23,6 +23,10 @@ in lockstep and offline (one cached ``expm``), any value for a real driver's jit
 (``variable_h``: the same ``(Φ, Γ)`` from the eigen-decomposition of L, see
 :func:`discretize_spectral`). ``d̂_{k+1} = δ_{k+1} + p(q_{k+1}, q̇_{k+1})`` uses the newest sample,
 so the estimate adds no delay.
+
+Longer than 400 lines because the observer's one-arm kernels (the same update on arrays,
+compiled by core/jit.py) sit beside the component form they are checked against, on the
+buffer the observer class owns.
 """
 
 from __future__ import annotations

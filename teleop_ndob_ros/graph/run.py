@@ -525,6 +525,10 @@ class GraphRun:
         self.plan.record.update(rate_record(cal, {}))
         advice = cal.advice()
         if advice is not None:
+            if self._rt_priority() > 0:  # the check's constants are the normal scheduler's
+                advice += (f' (estimated for the normal scheduler; at SCHED_FIFO '
+                           f'{self._rt_priority()} the rig may hold more: docs/performance.md, '
+                           '"Realtime priority")')
             self.progress.line(f'run: warning: {advice}')
         self.progress.extra = lambda: missed_text(self.diag_tap.latest)
 

@@ -38,6 +38,8 @@ def test_every_thread_takes_fifo_or_nothing_changes() -> None:
         else:  # refused: the reason, and every thread as it was
             assert done == 0 and why
             assert after == before
+        rt.set_normal()
+        assert set(_policies().values()) == {os.SCHED_OTHER}  # back, every thread
     finally:
         for tid in _policies():
             with contextlib.suppress(OSError):

@@ -29,7 +29,13 @@ from ..bag.writer import RUN_RECORD_NAME
 from ..core.grid import NS_PER_S, SampleGrid
 from ..nodes.base import realtime_priority
 from ..nodes.coordinator import CoordinatorNode, blame, chain
-from ..nodes.rt import RT_PRIORITY_ENV, RUNNER_PRIORITY_BELOW, refusal_hint, set_fifo
+from ..nodes.rt import (
+    RT_PRIORITY_ENV,
+    RUNNER_PRIORITY_BELOW,
+    refusal_hint,
+    set_fifo,
+    set_normal,
+)
 from ..nodes.security import security_requested
 from ..params import NODE_NAMES, RigParams
 from .calibrate import calibrate, missed_text, rate_record
@@ -161,6 +167,8 @@ class GraphRun:
                 with contextlib.suppress(Exception):
                     self.ex.shutdown()
                 rclpy.try_shutdown(context=ctx)  # type: ignore[attr-defined]
+                if self._rt_priority() > 0:  # a program that called run_graph goes on as it was
+                    set_normal()
 
     def _go(self, ctx: Any) -> None:
         if not self._start_view(ctx):

@@ -19,6 +19,7 @@ taking a whole core.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 
@@ -53,6 +54,20 @@ def set_fifo(priority: int) -> tuple[int, str | None]:
             continue
         done += 1
     return done, None
+
+
+def set_normal() -> None:
+    """Every thread of this process back on the normal scheduler (``SCHED_OTHER``); a
+    thread the system does not let go stays as it is."""
+    if not hasattr(os, 'sched_setscheduler'):  # pragma: no cover - not Linux
+        return
+    try:
+        tids = [int(t.name) for t in Path('/proc/self/task').iterdir()]
+    except OSError:  # pragma: no cover - no /proc: this thread only
+        tids = [0]
+    for tid in tids:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
 
 
 def priority_from_env() -> int:

@@ -223,3 +223,21 @@ class DiagnosticsTap:
                 if key in base:
                     vals[key] = str(n + base[key])
             self.latest[st.name] = vals
+
+    def refusal_since(self, node: str, since_ns: int) -> str | None:
+        """What ``node`` last refused for its content (nodes/diagnostics.py ``refused.*``,
+        published at once in lockstep), if that was at node time ``since_ns`` or later:
+        ``'<node> refused its input on <topic> (<reason>): <detail>'``; else None. A
+        stranger's messages refused for their tag are never among them, nor the other
+        reasons of ``nodes.safety.NON_BLOCKING_REASONS``."""
+        vals = self.latest.get(node)
+        if not vals or 'refused.sim_time_s' not in vals:
+            return None
+        try:
+            at_ns = round(float(vals['refused.sim_time_s']) * 1e9)
+        except ValueError:
+            return None
+        if at_ns < since_ns:
+            return None
+        return (f"{node} refused its input on {vals.get('refused.topic', '?')} "
+                f"({vals.get('refused.reason', '?')}): {vals.get('refused.detail', '')}")

@@ -26,16 +26,10 @@ from typing import Any
 from .. import topics
 from ..bag.errors import BagError
 from ..bag.writer import RUN_RECORD_NAME
-from ..core.grid import NS_PER_S, SampleGrid
+from ..core.grid import SampleGrid
+from ..nodes import rt
 from ..nodes.base import realtime_priority
 from ..nodes.coordinator import CoordinatorNode, blame, chain
-from ..nodes.rt import (
-    RT_PRIORITY_ENV,
-    RUNNER_PRIORITY_BELOW,
-    refusal_hint,
-    set_fifo,
-    set_normal,
-)
 from ..nodes.security import security_requested
 from ..params import NODE_NAMES, RigParams
 from .calibrate import calibrate, missed_text, rate_record
@@ -168,7 +162,7 @@ class GraphRun:
                     self.ex.shutdown()
                 rclpy.try_shutdown(context=ctx)  # type: ignore[attr-defined]
                 if self._rt_priority() > 0:  # a program that called run_graph goes on as it was
-                    set_normal()
+                    rt.set_normal()
 
     def _go(self, ctx: Any) -> None:
         if not self._start_view(ctx):
@@ -299,7 +293,7 @@ class GraphRun:
         else:
             env = child_env(result.domain_id, plan.tmp / 'logs')
             if self._rt_priority() > 0:  # taken before rclpy starts a thread (nodes/rt.py)
-                env[RT_PRIORITY_ENV] = str(self._rt_priority())
+                env[rt.RT_PRIORITY_ENV] = str(self._rt_priority())
             if plan.hosts is not None:  # two hosts (graph/netns.py): Fast DDS over the veth
                 from .netns import dds_env
 
@@ -324,25 +318,12 @@ class GraphRun:
         self.progress.say(f'params file {plan.params_file}')
 
     def _rt_priority(self) -> int:
-        # the nodes' SCHED_FIFO priority: realtime runs only (0: the normal scheduler)
-        c = self.rig.common
-        return c.rt_priority if c.timing == 'realtime' else 0
+        return rt.node_priority(self.rig.common)
 
     def _runner_priority(self) -> None:
-        # Realtime at SCHED_FIFO: this process too, before rclpy starts its threads (they
-        # inherit it). With the nodes in other processes it runs below them (the recorder's
-        # threads, the coordinator), so a node's tick preempts a chunk being compressed and
-        # the recorder still preempts everything at normal priority: left on the normal
-        # scheduler it was starved and lost messages (5 s at 1 kHz in sides: 255 of 5,004
-        # on a topic). With the nodes in this process, at their priority.
-        prio = self._rt_priority()
-        if prio <= 0:
-            return
-        if not self.result.single_process:
-            prio = max(1, prio - RUNNER_PRIORITY_BELOW)
-        _done, why = set_fifo(prio)
+        why = rt.take_runner_priority(self.rig.common, single_process=self.result.single_process)
         if why is not None:
-            self.progress.line(f'run: warning: {refusal_hint(prio, why)}')
+            self.progress.line(f'run: warning: {why}')
 
     def _cpu_now(self) -> dict[str, float]:
         cpu = {p.name: c for p in self.procs if (c := p.cpu_s()) is not None}
@@ -664,7 +645,8 @@ class GraphRun:
             reasons = ', '.join(f'{r}: {n}' for r, n in sorted(coord.rejected.items()))
             waiting += (f'; messages on {topics.SLAVE_COMMAND.name} not from the rig '
                         f'were ignored ({reasons})')
-        refused = self._refused_now(node, coord.k)
+        grid = coord.grid
+        refused = self.diag_tap.refusal_since(node, grid.start_ns + (coord.k - 1) * grid.period_ns)
         if refused is not None:
             result.error = (f'lockstep step {coord.k} (sim t = {t:.3f} s) cannot complete: '
                             f'{refused}; in lockstep that sample is sent once, so the step '
@@ -690,26 +672,6 @@ class GraphRun:
                 self._blame_missing(missing)
                 return None
         return waiting
-
-    def _refused_now(self, node: str, k: int) -> str | None:
-        """What ``node`` (the one step ``k`` waits for) refused for its content at this step
-        or the one before (a sample can arrive before its ``/clock``), from the status it
-        publishes at once on a refusal (nodes/diagnostics.py); None when it refused nothing
-        then. A stranger's messages refused for their tag never count, nor do the other
-        reasons in ``nodes.safety.NON_BLOCKING_REASONS``."""
-        assert self.coord is not None
-        vals = self.diag_tap.latest.get(node)
-        if not vals or 'refused.sim_time_s' not in vals:
-            return None
-        try:
-            at_ns = round(float(vals['refused.sim_time_s']) * NS_PER_S)
-        except ValueError:
-            return None
-        grid = self.coord.grid
-        if at_ns < grid.start_ns + (k - 1) * grid.period_ns:
-            return None
-        return (f"{node} refused its input on {vals.get('refused.topic', '?')} "
-                f"({vals.get('refused.reason', '?')}): {vals.get('refused.detail', '')}")
 
     def _drain(self) -> None:
         """Lockstep: wait until the recorder holds sample N of every chain topic."""

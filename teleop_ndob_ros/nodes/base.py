@@ -93,19 +93,17 @@ def realtime_priority(nodes: Sequence[Any]) -> None:
     """A realtime run's process (its nodes' ``common.timing``): every thread at
     ``SCHED_FIFO`` ``common.rt_priority`` (nodes/rt.py), said in the first node's log: one
     info line, or one warning when the system refused."""
-    from .rt import refusal_hint, set_fifo
+    from .rt import node_priority, refusal_hint, set_fifo
 
-    if not nodes:
+    prio = node_priority(nodes[0].common) if nodes else 0
+    if prio <= 0:
         return
-    common = nodes[0].common
-    if common.timing != 'realtime' or common.rt_priority <= 0:
-        return
-    done, why = set_fifo(common.rt_priority)
+    done, why = set_fifo(prio)
     log = nodes[0].get_logger()
     if why is None:
-        log.info(f'SCHED_FIFO priority {common.rt_priority} on {done} threads')
+        log.info(f'SCHED_FIFO priority {prio} on {done} threads')
     else:
-        log.warning(refusal_hint(common.rt_priority, why))
+        log.warning(refusal_hint(prio, why))
 
 
 def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = None, *,

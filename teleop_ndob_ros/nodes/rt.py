@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import os
 from pathlib import Path
+from typing import Any
 
 #: the environment variable the runner gives a realtime run's node processes: the priority
 #: to take before rclpy starts a thread, so that every thread it starts inherits it
@@ -85,3 +86,26 @@ def refusal_hint(priority: int, why: str) -> str:
             'scheduler, so periods may be missed under load; allow realtime priority with '
             "an 'rtprio' limit in /etc/security/limits.conf or CAP_SYS_NICE, or set "
             'common.rt_priority: 0 to not ask')
+
+
+def node_priority(common: Any) -> int:
+    """The nodes' SCHED_FIFO priority of a run's ``common`` parameters: ``rt_priority`` in
+    realtime, 0 (the normal scheduler) in lockstep."""
+    return int(common.rt_priority) if common.timing == 'realtime' else 0
+
+
+def take_runner_priority(common: Any, *, single_process: bool) -> str | None:
+    """The runner's own SCHED_FIFO, before rclpy starts its threads (they inherit it): with
+    the nodes in other processes :data:`RUNNER_PRIORITY_BELOW` below theirs (the recorder's
+    threads, the coordinator), so a node's tick preempts a chunk being compressed and the
+    recorder still preempts everything at normal priority (left on the normal scheduler it
+    was starved and lost messages: 5 s at 1 kHz in ``sides``, 255 of 5,004 on a topic);
+    with the nodes in its own process, at theirs. Returns the warning of a refusal, or
+    None."""
+    prio = node_priority(common)
+    if prio <= 0:
+        return None
+    if not single_process:
+        prio = max(1, prio - RUNNER_PRIORITY_BELOW)
+    _done, why = set_fifo(prio)
+    return None if why is None else refusal_hint(prio, why)

@@ -149,8 +149,13 @@ def test_killed_driver_fails_the_run_naming_the_slave_stream(tmp_path: Path,
 
     def on_poll(driver: LateDriver) -> Any:
         def poll(coord: Any) -> None:
-            # by its cause: once commands flow (the driver is up and controlled), kill it
-            if not killed and driver.proc is not None and coord.commands >= KILL_AFTER:
+            # by its cause: once commands flow (the driver is up and controlled) and the
+            # recorder has the driver's stream (each subscriber discovers the late driver on
+            # its own: under load the recorder had not matched it after 150 commands), kill it
+            if killed or driver.proc is None or coord.commands < KILL_AFTER:
+                return
+            seen = coord.recorder_counters().get('/' + topics.SLAVE_STATE.name)
+            if seen is not None and seen.received > 0:
                 killed.append(time.time_ns())
                 driver.proc.kill()
         return poll

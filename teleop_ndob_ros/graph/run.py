@@ -268,6 +268,7 @@ class GraphRun:
                                      gate_estimate='ndob' in self.plan.nodes,
                                      signer=self.plan.signer,
                                      abort_if=lambda: recorder.write_error is not None)
+        self.coord.recorder_counters = recorder.counters
         self.ex.add_node(self.coord)
         if self.plan.master_bag is not None:
             from ..nodes.master_replay import make_master_replay

@@ -157,6 +157,9 @@ class CoordinatorNode(Node):
         self.duration_s = c.duration_s
         self.k = -1                 # the last /clock sample published (lockstep)
         self.commands = 0           # commands received (the rig's, with a signer)
+        #: the recorder's per-topic counts, set by the runner for ``on_poll`` hooks (tests,
+        #: benchmarks): ``{'/topic': TopicCounters}``; None outside a run
+        self.recorder_counters: Callable[[], Mapping[str, Any]] | None = None
         #: messages on the command topic that did not count, by reason
         self.rejected: dict[str, int] = {}
         self._verifier = None if signer is None else Verifier(

@@ -244,8 +244,9 @@ class NonlinearDisturbanceObserver:
         self._mass_matrix_c = component_form(model, 'mass_matrix')
         self._bias_c = component_form(model, 'bias')
         self._mdot_qd_c = component_form(model, 'mdot_qd')
-        # One URDF arm (A = I): M, C + f + g and Ṁ q̇ as arrays from one call per sample,
-        # the products by numpy (UrdfArm.state_terms_c); None: the component forms.
+        # One URDF arm (A = I): M, n = C q̇ + g, Pinocchio's C_θ and the friction b as arrays
+        # from one call per sample (UrdfArm.state_terms_c), the products in this module's
+        # kernels; None: the component forms.
         self._terms_c = (getattr(model, 'state_terms_c', None)
                          if getattr(model, 'array_stage_ready', False) else None)
         self.L = self._check_gain(L)

@@ -91,8 +91,9 @@ class TrajectoryTrackingController:
         self.n = model.n
         self._mass_matrix_c = component_form(model, 'mass_matrix')
         self._bias_c = component_form(model, 'bias')
-        # One URDF arm (A = I): M and C + f + g as arrays, shared with the observer's call
-        # at the same sample (UrdfArm.state_terms_c); None: the component forms.
+        # One URDF arm (A = I): M, n = C q̇ + g and the friction b as arrays, shared with the
+        # observer's call at the same sample (UrdfArm.state_terms_c), (20) in _torque_kernel;
+        # None: the component forms.
         self._terms_c = (getattr(model, 'state_terms_c', None)
                          if getattr(model, 'array_stage_ready', False) else None)
         self.set_gains(p1, p2)

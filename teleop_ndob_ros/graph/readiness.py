@@ -8,6 +8,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from .. import topics
+from ..core.grid import NS_PER_S
 from ..nodes.coordinator import CoordinatorNode
 from ..params import RigParams
 
@@ -234,7 +235,7 @@ class DiagnosticsTap:
         if not vals or 'refused.sim_time_s' not in vals:
             return None
         try:
-            at_ns = round(float(vals['refused.sim_time_s']) * 1e9)
+            at_ns = round(float(vals['refused.sim_time_s']) * NS_PER_S)
         except ValueError:
             return None
         if at_ns < since_ns:

@@ -135,6 +135,23 @@ def test_baselines_measure_a_round_trip_and_a_bare_chain() -> None:
     assert rt['roundtrips'] > 0 and rt['rclpy_roundtrip_us'] > 0
     assert rt['rclpy_roundtrip_p99_us'] >= rt['rclpy_roundtrip_us']
     assert measure_bare_chain('single', 200) > 0
+    assert measure_bare_chain('single', 200, recorder=True) > 0
+
+
+def test_bare_realtime_graph_runs_the_rigs_shape_in_each_process_of_the_layout() -> None:
+    # A low rate any machine holds; what is checked is the graph, not its speed: every
+    # process of the layout ran (its CPU is counted), the bare recorder received the slave's
+    # states and the controller's commands, and the figures are the rig's keys.
+    from teleop_ndob_ros.bench.bare_realtime import measure_bare_realtime
+    from teleop_ndob_ros.graph.figures import timing_figures
+
+    out = measure_bare_realtime('sides', 100.0, 1.0)
+    assert set(out['cpu_pct_per_node']) == {'robot_side', 'controller_side', 'runner'}
+    assert all(v > 0 for v in out['cpu_pct_per_node'].values()), out
+    assert out['achieved_hz'] and out['commands'] > 0, out
+    assert out['latency_p50_us'] is not None and out['recorder_lost'] == 0
+    keys = set(timing_figures([0, 10_000_000], [0, 10_000_000], [5_000_000], 10_000_000))
+    assert keys <= set(out)
 
 
 def test_metrics_and_anyreader_read_the_same_bag() -> None:

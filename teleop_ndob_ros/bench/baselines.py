@@ -269,9 +269,14 @@ def _relay_main(names: Sequence[str], domain_id: int) -> int:
     return 0
 
 
-def measure_bare_chain(layout: str, steps: int) -> float:
+def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False) -> float:
     """Steps/s of the bare chain in ``layout`` (:mod:`teleop_ndob_ros.graph.layout`): the
-    coordinator's /clock -> ... -> command -> next /clock, ``steps`` times, no recorder."""
+    coordinator's /clock -> ... -> command -> next /clock, ``steps`` times.
+
+    :param recorder: also a bare recorder beside the coordinator, as the rig's recorder is
+        in the runner: a subscription to /clock and every relay's output with the
+        recorder's deep, reliable QoS that only counts, so each message is delivered to one
+        more reader in one more process, as in the rig; without it, no recorder."""
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -308,19 +313,36 @@ def measure_bare_chain(layout: str, steps: int) -> float:
                 clock.publish(tick)
         cmd_sub = coord.create_subscription(_msg_class(tp.FLOAT64_ARRAY), tp.SLAVE_COMMAND.name,
                                             on_command, _sub_qos(), raw=True)
+        recorded = [tp.CLOCK, *dict.fromkeys(t for r in RELAYS for t in r.outputs)]
+        if recorder:
+            from ..nodes.coordinator import _counting_qos
+
+            taken = {'n': 0}
+
+            def on_any(_d: bytes) -> None:
+                taken['n'] += 1
+            rec = Node('recorder', context=ctx, start_parameter_services=False)
+            rec_subs = [rec.create_subscription(_msg_class(t.type_name), t.name, on_any,
+                                                _counting_qos(t), raw=True) for t in recorded]
+            local.append(rec)
         for node in (*local, coord):
             ex.add_node(node)
         try:
             want_subs = {t.name: sum(t in r.subscribes for r in RELAYS)
                          for r in RELAYS for t in r.outputs}
             want_subs[tp.CLOCK.name] = sum(tp.CLOCK in r.subscribes for r in RELAYS)
+            if recorder:
+                for t in recorded:
+                    want_subs[t.name] += 1
             deadline = time.monotonic() + MATCH_TIMEOUT_S
             while True:
                 ok = (clock.get_subscription_count() >= want_subs[tp.CLOCK.name]
                       and cmd_sub.get_publisher_count() >= 1
                       and all(coord.count_subscribers(t) >= k for t, k in want_subs.items())
                       and all(coord.count_publishers(t.name) >= 1
-                              for r in RELAYS for t in r.outputs))
+                              for r in RELAYS for t in r.outputs)
+                      and (not recorder or all(sub.get_publisher_count() >= 1
+                                               for sub in rec_subs)))
                 if ok:
                     break
                 if time.monotonic() > deadline:

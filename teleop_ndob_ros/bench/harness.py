@@ -14,6 +14,9 @@ the same run and the ratio (:mod:`.baselines`):
 * ``rclpy_roundtrip_us``: a bare two-process ping-pong, same executor and QoS;
 * ``lockstep_efficiency``: per layout, lockstep steps/s / a bare chain of the same hops
   with no work per hop;
+* ``realtime_bare``: per realtime rate, the bare realtime graph (the rig's timers, topics,
+  QoS and processes in the default realtime layout, no work per hop; :mod:`.bare_realtime`)
+  beside the rig's figures at that rate: what rclpy and the machine miss before any work;
 * ``max_rate_hz``: per layout, the highest realtime rate with at most 0.1 % of periods
   missed (a short search) and its ratio to the round-trip rate;
 * ``recorder_vs_raw_mcap``: the recorder's loss-free msg/s / the bare mcap writer's;
@@ -62,8 +65,8 @@ BENCH_KEYS = ('offline_steps_per_s', 'offline_steps_per_s_cpu', 'offline_naive_s
               'lockstep_steps_per_s', 'realtime', 'recorder_msgs_per_s', 'metrics_60s_bag_s',
               'offline_urdf_steps_per_s', 'urdf_kernel_us_per_step', 'urdf_overhead_ratio',
               'urdf', 'observers', 'rclpy_roundtrip_us', 'lockstep_efficiency',
-              'max_rate_hz', 'recorder_vs_raw_mcap', 'recorder_vs_bare_subscriber',
-              'metrics_vs_anyreader',
+              'max_rate_hz', 'realtime_bare', 'recorder_vs_raw_mcap',
+              'recorder_vs_bare_subscriber', 'metrics_vs_anyreader',
               'machine', 'settings', 'errors')
 SWEEP_SIZES = (1, 100, 1000)
 REALTIME_RATES_HZ = (500, 1000, 2000)
@@ -420,6 +423,39 @@ def measure_realtime(duration_s: float, errors: list[str],
     return out
 
 
+#: the realtime figures set beside the bare graph's (``realtime_bare``)
+BARE_KEYS = ('achieved_hz', 'missed_pct', 'latency_p50_us', 'latency_p99_us')
+
+
+def measure_realtime_bare(rig: dict[str, dict[str, Any]], st: BenchSettings,
+                          errors: list[str], deadline: float) -> dict[str, dict[str, Any]]:
+    """Per rate of ``st.bare_rates_hz``, for ``st.realtime_s``: the bare realtime graph in
+    the default realtime layout (:func:`.bare_realtime.measure_bare_realtime`), each figure
+    of :data:`BARE_KEYS` as ``[rig, bare]``, and the CPU (cores) of both with their ratio."""
+    from ..graph.layout import REALTIME_DEFAULT
+    from .bare_realtime import measure_bare_realtime
+    from .ratios import ratio
+
+    out: dict[str, dict[str, Any]] = {}
+    for r in st.bare_rates_hz:
+        if time.monotonic() > deadline:
+            errors.append(f'realtime_bare {r} Hz: skipped, out of time budget')
+            continue
+        try:
+            bare = measure_bare_realtime(REALTIME_DEFAULT, float(r), st.realtime_s)
+        except Exception as exc:
+            errors.append(f'realtime_bare {r} Hz: {type(exc).__name__}: {exc}')
+            continue
+        mine = rig.get(str(r)) or {}
+        cores = [sum((fig.get('cpu_pct_per_node') or {}).values()) / 100.0 or None
+                 for fig in (mine, bare)]
+        out[str(r)] = {'layout': REALTIME_DEFAULT,
+                       **{k: [mine.get(k), bare.get(k)] for k in BARE_KEYS},
+                       'cpu_cores': cores, 'cpu_ratio': ratio(*cores),
+                       'bare_cpu_pct_per_node': bare.get('cpu_pct_per_node')}
+    return out
+
+
 def measure_max_rates(st: BenchSettings, roundtrip: dict[str, float] | None,
                       lockstep: dict[str, dict[str, float | None]],
                       errors: list[str], deadline: float) -> dict[str, dict[str, Any]]:
@@ -523,6 +559,8 @@ class BenchSettings:
     #: layouts whose max_rate_hz is searched and whose bare chain is measured
     ratio_layouts: tuple[str, ...] = LOCKSTEP_LAYOUTS
     raw_mcap_messages: int = 100_000
+    #: the rates of ``realtime_bare`` (Hz)
+    bare_rates_hz: tuple[float, ...] = REALTIME_RATES_HZ
 
 
 FULL = BenchSettings(offline_s=20.0, naive_s=5.0, sweep_s=3.0, lockstep_s=10.0,
@@ -531,7 +569,8 @@ FULL = BenchSettings(offline_s=20.0, naive_s=5.0, sweep_s=3.0, lockstep_s=10.0,
 QUICK = BenchSettings(offline_s=2.0, naive_s=0.5, sweep_s=0.3, lockstep_s=0.5, realtime_s=1.0,
                       recorder_s=0.5, recorder_rates=(10000,), bag_s=60.0, budget_s=52.0,
                       repeats=1, roundtrip_s=0.3, bare_chain_steps=300, max_rate_s=0.0,
-                      ratio_layouts=('single',), raw_mcap_messages=10_000)
+                      ratio_layouts=('single',), raw_mcap_messages=10_000,
+                      bare_rates_hz=(1000,))
 
 
 @contextlib.contextmanager
@@ -611,6 +650,10 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
         say('realtime graph')
         with _part('realtime', errors):
             result['realtime'] = measure_realtime(st.realtime_s, errors, deadline)
+        say('bare realtime graph (no work per hop)')
+        with _part('realtime_bare', errors):
+            result['realtime_bare'] = measure_realtime_bare(result['realtime'], st, errors,
+                                                            deadline)
         say('rclpy round trip (two processes)')
         with _part('rclpy_roundtrip_us', errors):
             from .baselines import measure_roundtrip

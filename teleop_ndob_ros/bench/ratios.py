@@ -26,20 +26,26 @@ def lockstep_efficiency(layouts: Sequence[str], lockstep: dict[str, dict[str, fl
                         steps: int, errors: list[str], deadline: float
                         ) -> dict[str, dict[str, float | None]]:
     """Per layout: lockstep steps/s (events executor), the bare chain's steps/s in the same
-    layout, and their ratio."""
+    layout, and their ratio (``ratio``, the issue's figure); and the same bare chain with a
+    bare recorder beside the coordinator (``bare_chain_with_recorder_steps_per_s``: every
+    message also delivered to the runner's process, as the rig's recorder has it) and the
+    ratio to that (``ratio_with_recorder``)."""
     out: dict[str, dict[str, float | None]] = {}
     for lay in layouts:
         fig = (lockstep.get(lay) or {}).get('events')
-        bare: float | None = None
-        if time.monotonic() > deadline:
-            errors.append(f'lockstep_efficiency {lay}: skipped, out of time budget')
-        else:
+        bare: dict[bool, float | None] = {False: None, True: None}
+        for rec in (False, True):
+            if time.monotonic() > deadline:
+                errors.append(f'lockstep_efficiency {lay}: skipped, out of time budget')
+                break
             try:
-                bare = baselines.measure_bare_chain(lay, steps)
+                bare[rec] = baselines.measure_bare_chain(lay, steps, recorder=rec)
             except Exception as exc:
                 errors.append(f'lockstep_efficiency {lay}: {type(exc).__name__}: {exc}')
-        out[lay] = {'lockstep_steps_per_s': fig, 'bare_chain_steps_per_s': bare,
-                    'ratio': ratio(fig, bare)}
+        out[lay] = {'lockstep_steps_per_s': fig, 'bare_chain_steps_per_s': bare[False],
+                    'ratio': ratio(fig, bare[False]),
+                    'bare_chain_with_recorder_steps_per_s': bare[True],
+                    'ratio_with_recorder': ratio(fig, bare[True])}
     return out
 
 

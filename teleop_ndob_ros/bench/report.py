@@ -52,10 +52,13 @@ def markdown(result: dict[str, Any]) -> str:
     for lay in LOCKSTEP_LAYOUTS:
         for ex in LOCKSTEP_EXECUTORS:
             eff = (r.get('lockstep_efficiency') or {}).get(lay) or {}
-            rows.append((f'lockstep {lay}, steps/s (bare chain; efficiency)',
+            rows.append((f'lockstep {lay}, steps/s (bare chain; efficiency; bare chain with a '
+                         'bare recorder; efficiency)',
                          f"{_fmt(r['lockstep_steps_per_s'][lay][ex])} "
                          f"({_fmt(eff.get('bare_chain_steps_per_s'))}; "
-                         f"{_fmt(eff.get('ratio'), '.2f')})"))
+                         f"{_fmt(eff.get('ratio'), '.2f')}; "
+                         f"{_fmt(eff.get('bare_chain_with_recorder_steps_per_s'))}; "
+                         f"{_fmt(eff.get('ratio_with_recorder'), '.2f')})"))
     rt = r.get('rclpy_roundtrip_us') or {}
     rows.append(('rclpy round trip, two processes, us (p99; in-process hop)',
                  f"{_fmt(rt.get('rclpy_roundtrip_us'))} ({_fmt(rt.get('rclpy_roundtrip_p99_us'))};"
@@ -68,6 +71,13 @@ def markdown(result: dict[str, Any]) -> str:
     for rate, fig in r['realtime'].items():
         rows.append((f'realtime {rate} Hz', '; '.join(f'{k} {_fmt(v, ".3g")}'
                                                       for k, v in fig.items())))
+    for rate, fig in (r.get('realtime_bare') or {}).items():
+        rows.append((f'realtime {rate} Hz, rig / bare graph ({fig.get("layout")}, no work per '
+                     'hop): missed %, latency p99 us, CPU cores (ratio)',
+                     ', '.join(f'{_fmt((fig.get(k) or [None, None])[0], ".3g")} / '
+                               f'{_fmt((fig.get(k) or [None, None])[1], ".3g")}'
+                               for k in ('missed_pct', 'latency_p99_us', 'cpu_cores'))
+                     + f" ({_fmt(fig.get('cpu_ratio'), '.2f')})"))
     rv = r.get('recorder_vs_raw_mcap') or {}
     rows.append(('recorder, msg/s without loss (bare mcap writer; ratio)',
                  f"{_fmt(r['recorder_msgs_per_s'])} ({_fmt(rv.get('raw_mcap_msgs_per_s'))}; "

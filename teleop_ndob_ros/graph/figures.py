@@ -41,7 +41,6 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
     from ..bag.reader import BagReader
 
     period_ns = period_ns_for(rig.common.rate_hz)
-    out: dict[str, Any] = {}
     with BagReader(bag) as reader:
         state = reader.joint_states(topics.SLAVE_STATE.name)
         try:
@@ -50,14 +49,30 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
             cmd_t = np.zeros(0, np.int64)
         if diagnostics is None:
             diagnostics = last_diagnostics(reader)
-    t = state.t_ns
+    out = timing_figures(state.t_ns, state.stamp_ns, cmd_t, period_ns, published=published)
+    out['nodes'] = diagnostics
+    return out
+
+
+def timing_figures(t_ns: Any, stamp_ns: Any, cmd_t_ns: Any, period_ns: int,
+                   published: int | None = None) -> dict[str, Any]:
+    """The keys of :func:`realtime_figures` but ``nodes``, from arrays: the slave samples'
+    receive times ``t_ns`` and stamps ``stamp_ns``, and the commands' receive times
+    ``cmd_t_ns`` (ns, as one subscriber received them; the bench's bare realtime graph
+    computes its figures here too, :mod:`teleop_ndob_ros.bench.baselines`).
+
+    :param published: slave samples published, when known (``recorder_lost``).
+    """
+    t = np.asarray(t_ns, dtype=np.int64)
+    cmd_t = np.asarray(cmd_t_ns, dtype=np.int64)
+    out: dict[str, Any] = {}
     if t.size >= 2:
         span = (t[-1] - t[0]) / 1e9
         out['achieved_hz'] = float((t.size - 1) / span) if span > 0 else None
         iv = np.diff(t)
         out['period_p99_us'] = float(np.percentile(iv, 99) / 1e3)
         out['jitter_p99_us'] = float(np.percentile(np.abs(iv - period_ns), 99) / 1e3)
-        grid = grid_periods(state.stamp_ns, period_ns)
+        grid = grid_periods(stamp_ns, period_ns)
         missed = grid.missed
         lost = max(0, published - t.size) if published is not None else 0
         if lost and span > 0 and published is not None:
@@ -80,7 +95,6 @@ def realtime_figures(bag: str | os.PathLike[str], rig: RigParams,
     else:
         out['latency_p50_us'] = out['latency_p99_us'] = None
     out['commands'] = int(cmd_t.size)
-    out['nodes'] = diagnostics
     return out
 
 

@@ -36,7 +36,7 @@ from typing import Any
 
 from .. import topics as tp
 from ..core.grid import NS_PER_S as _NS
-from .baselines import MATCH_TIMEOUT_S, _env, _msg_class, _sample
+from .baselines import MATCH_TIMEOUT_S, _env, _msg_class, _sample, stop_graph
 
 _MODULE = 'teleop_ndob_ros.bench.bare_realtime'
 #: the run's start is this far ahead of the go, as the rig's (coordinator.REALTIME_START_LEAD_S)
@@ -220,18 +220,7 @@ def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float) -> dic
                    for g, c in zip(groups, children, strict=True)}
             cpu['runner'] = 100.0 * (time.process_time() - p0) / wall
         finally:
-            for n in (*local, rec):
-                ex.remove_node(n)
-                n.destroy_node()
-            ex.shutdown()
-            rclpy.try_shutdown(context=ctx)
-            for c in children:
-                c.send_signal(signal.SIGTERM)
-            for c in children:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    c.wait(10)
-                if c.poll() is None:
-                    c.kill()
+            stop_graph(ex, ctx, (*local, rec), children, signal.SIGTERM)
     states = got[tp.SLAVE_STATE.name]
     t_ns = np.array([t for t, _ in states], dtype=np.int64)
     stamps = np.array([leading_stamp_ns(d) for _, d in states], dtype=np.int64)

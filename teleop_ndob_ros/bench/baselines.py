@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -364,18 +365,27 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False) -> fl
                 raise TimeoutError(f'bare chain ({layout}): stalled at step {n["cmd"]}')
             return steps / (n['t_end'] - t0)
         finally:
-            for node in (*local, coord):
-                ex.remove_node(node)
-                node.destroy_node()
-            ex.shutdown()
-            rclpy.try_shutdown(context=ctx)
-            for c in children:
-                c.send_signal(2)
-            for c in children:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    c.wait(10)
-                if c.poll() is None:
-                    c.kill()
+            stop_graph(ex, ctx, (*local, coord), children, signal.SIGINT)
+
+
+def stop_graph(ex: Any, ctx: Any, nodes: Sequence[Any], children: Sequence[Any],
+               sig: int) -> None:
+    """End a measurement's graph: its local ``nodes``, executor and context, then each
+    child process by ``sig`` (killed after 10 s)."""
+    import rclpy
+
+    for node in nodes:
+        ex.remove_node(node)
+        node.destroy_node()
+    ex.shutdown()
+    rclpy.try_shutdown(context=ctx)
+    for c in children:
+        c.send_signal(sig)
+    for c in children:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            c.wait(10)
+        if c.poll() is None:
+            c.kill()
 
 
 def main(argv: list[str] | None = None) -> int:

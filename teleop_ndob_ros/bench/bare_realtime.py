@@ -36,7 +36,8 @@ from typing import Any
 
 from .. import topics as tp
 from ..core.grid import NS_PER_S as _NS
-from .baselines import MATCH_TIMEOUT_S, _env, _msg_class, _sample, stop_graph
+from .baselines import MATCH_TIMEOUT_S, _env, _msg_class, _sample
+from .teardown import stop_graph
 
 _MODULE = 'teleop_ndob_ros.bench.bare_realtime'
 #: the run's start is this far ahead of the go, as the rig's (coordinator.REALTIME_START_LEAD_S)

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .. import topics as tp
+from .teardown import stop_graph
 
 PING, PONG = '_bench/ping', '_bench/pong'
 #: wait at most this long for a child's endpoints to match (s)
@@ -366,26 +367,6 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False) -> fl
             return steps / (n['t_end'] - t0)
         finally:
             stop_graph(ex, ctx, (*local, coord), children, signal.SIGINT)
-
-
-def stop_graph(ex: Any, ctx: Any, nodes: Sequence[Any], children: Sequence[Any],
-               sig: int) -> None:
-    """End a measurement's graph: its local ``nodes``, executor and context, then each
-    child process by ``sig`` (killed after 10 s)."""
-    import rclpy
-
-    for node in nodes:
-        ex.remove_node(node)
-        node.destroy_node()
-    ex.shutdown()
-    rclpy.try_shutdown(context=ctx)
-    for c in children:
-        c.send_signal(sig)
-    for c in children:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            c.wait(10)
-        if c.poll() is None:
-            c.kill()
 
 
 def main(argv: list[str] | None = None) -> int:

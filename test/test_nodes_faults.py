@@ -213,12 +213,20 @@ def test_watchdog_zeroes_torque_and_resumes(ros_context, executor, tmp_path):
     assert time.monotonic() - t_stop >= 0.03
     assert node.counters.get('watchdog_trips') == 1
     n_before = len(rec.rec['/slave/joint_states'])
-    wait_for(lambda: len(rec.rec['/slave/joint_states']) > n_before + 5, 5.0,
-             what='watchdog samples', spin=spinner(executor))
     d = rec.rec['/slave/joint_states']
-    stamps = sorted(d)[n_before + 1:]
-    for a, b in itertools.pairwise(stamps):  # effort(k) = -damping * qdot(k-1)
-        assert np.array_equal(d[b][2], -np.array(damping) * d[a][1])
+    period_ns = round(1e9 / rig.common.rate_hz)
+
+    def on_time_pairs():
+        # consecutive ticks one period apart: there effort(k) = -damping * qdot(k-1). A late
+        # tick (a busy machine) steps its m periods with the brake on the velocity of each
+        # sub-step (slave_sim.on_tick), so its effort is not the previous sample's -b qdot.
+        stamps = sorted(d)[n_before + 1:]
+        return [(a, b) for a, b in itertools.pairwise(stamps)
+                if round((b - a) / period_ns) == 1]
+    wait_for(lambda: len(on_time_pairs()) >= 5, 10.0, what='watchdog samples one period apart',
+             spin=spinner(executor))
+    for a, b in on_time_pairs():
+        assert np.array_equal(d[b][2], -np.array(damping) * d[a][1]), (a, b)
     wait_for(lambda: applied(cmd) and not node.watchdog_active, 5.0,
              what='commands applied again', spin=commanding)
     assert node.counters.get('watchdog_trips') == 1

@@ -23,7 +23,6 @@ child processes.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -37,7 +36,7 @@ from typing import Any
 from .. import topics as tp
 from ..core.grid import NS_PER_S as _NS
 from .baselines import MATCH_TIMEOUT_S, _env, _msg_class, _sample
-from .teardown import stop_graph
+from .teardown import host_until_stopped, stop_graph
 
 _MODULE = 'teleop_ndob_ros.bench.bare_realtime'
 #: the run's start is this far ahead of the go, as the rig's (coordinator.REALTIME_START_LEAD_S)
@@ -111,39 +110,14 @@ def _relay_node(spec: RtRelay, context: Any, rate_hz: float) -> Any:
     return node
 
 
-def _spin_until_stopped(ex: Any, ctx: Any) -> None:
-    from rclpy.executors import ExternalShutdownException
-
-    stop: list[int] = []
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    with contextlib.suppress(KeyboardInterrupt, ExternalShutdownException):
-        while ctx.ok() and not stop:
-            ex.spin_once(timeout_sec=0.1)
-
-
 def _child(names: Sequence[str], domain_id: int, rate_hz: float) -> int:
     """Child: the relays ``names`` in one process, one EventsExecutor, until SIGTERM."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.experimental import EventsExecutor
-
     from ..nodes.timing import prepare_realtime_process
 
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    ex = EventsExecutor(context=ctx)
-    nodes = [_relay_node(next(r for r in RT_RELAYS if r.name == n), ctx, rate_hz) for n in names]
-    for n in nodes:
-        ex.add_node(n)
-    prepare_realtime_process()
-    try:
-        _spin_until_stopped(ex, ctx)
-    finally:
-        for n in nodes:
-            ex.remove_node(n)
-            n.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-    return 0
+    return host_until_stopped(
+        lambda ctx: [_relay_node(next(r for r in RT_RELAYS if r.name == n), ctx, rate_hz)
+                     for n in names],
+        domain_id, prepare_realtime_process)
 
 
 def _cpu_s(pid: int) -> float:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .. import topics as tp
-from .teardown import stop_graph
+from .teardown import host_until_stopped, stop_graph
 
 PING, PONG = '_bench/ping', '_bench/pong'
 #: wait at most this long for a child's endpoints to match (s)
@@ -247,28 +247,9 @@ def _relay_node(spec: Relay, context: Any) -> Any:
 
 def _relay_main(names: Sequence[str], domain_id: int) -> int:
     """Child: the relays ``names`` in one process, one EventsExecutor, until SIGINT."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.experimental import EventsExecutor
-
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    ex = EventsExecutor(context=ctx)
-    nodes = [_relay_node(next(r for r in RELAYS if r.name == n), ctx) for n in names]
-    for n in nodes:
-        ex.add_node(n)
-    try:
-        while ctx.ok():
-            ex.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        for n in nodes:
-            ex.remove_node(n)
-            n.destroy_node()
-        rclpy.try_shutdown(context=ctx)
-    return 0
+    return host_until_stopped(
+        lambda ctx: [_relay_node(next(r for r in RELAYS if r.name == n), ctx) for n in names],
+        domain_id)
 
 
 def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False) -> float:

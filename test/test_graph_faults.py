@@ -306,8 +306,12 @@ def test_realtime_node_restarted_by_hand_recovers(node: str, tmp_path: Path,
                               '--ros-args', '--params-file', run.params_file], env=env,
                              stdout=subprocess.DEVNULL, stderr=open(tmp_path / 'again.log', 'w'))  # noqa: SIM115
     try:
-        # The run goes on until commands flow again (however long the host takes to start
-        # the new process and discover it); then Ctrl-C ends it.
+        # The run goes on until its recorder has the new node's streams (however long the
+        # host takes to start the process; the recorder discovers it on its own, later than
+        # other subscribers under load: the run says when), and then until 40 more commands
+        # flowed; then Ctrl-C ends it.
+        _, back = run.wait_line(rf'run: {node} is back: the recording has its (.*) again, '
+                                r'([0-9.]+) s after it exited', HANG_S)
         _wait_for_commands(domain_id, after_ns=t_restart_wall, n=40)
         run.proc.send_signal(signal.SIGINT)
         rc, _, err = run.finish(HANG_S)
@@ -316,6 +320,11 @@ def test_realtime_node_restarted_by_hand_recovers(node: str, tmp_path: Path,
         again.wait(60)
     assert rc == 130, err
     _assert_no_orphans(run.pids)
+    published = {topics.SLAVE_COMMAND.name} if node == 'ttc' else {
+        topics.DISTURBANCE_ESTIMATE.name}
+    assert set(back.group(1).split(', ')) == published, back.group(0)
+    assert re.search(rf'degraded: {node} exited during the run \(--allow-restart\), recorded '
+                     r'again [0-9.]+ s after it exited', err), err
     with BagReader(bag) as r:
         # when ttc sent each command (the DDS source time, ttc's ROS clock): a recorder a
         # loaded host delays does not move it

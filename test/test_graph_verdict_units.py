@@ -328,3 +328,38 @@ def test_a_restarted_nodes_topics_are_not_judged_for_recorder_loss() -> None:
     other = judge(RunFacts(timing='lockstep', planned_commands=1000, diagnostics=diags,
                            recorded=short, restarted=frozenset({'ndob'})))
     assert other.status == 'failed'
+
+
+def test_a_restarted_node_is_back_once_every_topic_it_publishes_is_recorded_anew() -> None:
+    # Back means: on every topic the node publishes, a recorded message published after its
+    # exit was noticed (one in flight from the dead process was published before it).
+    from teleop_ndob_ros.graph.readiness import RejoinWatch
+    from teleop_ndob_ros.graph.verdict import RunFacts, judge
+    from teleop_ndob_ros.nodes.recorder import TopicCounters
+
+    reqs = [('master_sim', 'pub', '/master/joint_states'),
+            ('master_sim', 'pub', '/master/joint_accelerations'),
+            ('master_sim', 'sub', '/human/force'), ('ttc', 'pub', '/slave/cmd')]
+    watch = RejoinWatch(reqs)
+
+    def counters(**last: int) -> dict[str, TopicCounters]:
+        names = {'state': '/master/joint_states', 'accel': '/master/joint_accelerations',
+                 'cmd': '/slave/cmd'}
+        return {names[k]: TopicCounters(5, 5, 5, v) for k, v in last.items()}
+
+    watch.exited('master_sim', 1_000)
+    assert watch.waiting == ['master_sim']
+    # in flight from the dead process, or only one of its two topics: not back
+    assert watch.back(counters(state=900, accel=990), 1_100) == []
+    assert watch.back(counters(state=1_500, accel=990, cmd=2_000), 1_600) == []
+    assert watch.back(counters(state=1_500), 1_600) == []
+    back = watch.back(counters(state=1_500, accel=1_200), 3_000)
+    assert back == [('master_sim', ['/master/joint_states', '/master/joint_accelerations'],
+                     2e-6)]
+    assert watch.waiting == [] and watch.back(counters(state=9_000, accel=9_000), 9_000) == []
+    # the verdict names whether it came back
+    for rejoined, says in (({'ndob': 2.5}, 'recorded again 2.5 s after it exited'),
+                           ({}, 'not recorded again before the end')):
+        v = judge(RunFacts(timing='realtime', planned_commands=0, diagnostics={}, recorded={},
+                           restarted=frozenset({'ndob'}), rejoined=rejoined))
+        assert any(f.cause == 'restarted' and says in f.message for f in v.findings)

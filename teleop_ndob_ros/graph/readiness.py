@@ -1,6 +1,7 @@
 """Is the graph up? What a run needs on the graph (:func:`requirements`), what is still
-missing (:class:`GraphCheck`), another rig on the domain (:func:`other_rig`), and the
-nodes' own reports (:class:`DiagnosticsTap`)."""
+missing (:class:`GraphCheck`), another rig on the domain (:func:`other_rig`), the nodes'
+own reports (:class:`DiagnosticsTap`), and when a restarted node is recorded again
+(:class:`RejoinWatch`)."""
 
 from __future__ import annotations
 
@@ -184,6 +185,49 @@ def other_rig(node: Any, expected: Mapping[str, int]) -> str | None:
         shown = [UNNAMED if n == _UNKNOWN_NODE else n for n in others]
         return f'another /clock publisher (node {", ".join(shown)})'
     return None
+
+
+class RejoinWatch:
+    """When is a node whose process exited (``--allow-restart``) back in the recording?
+
+    A node is back once the recorder has, on every topic the node publishes, a message
+    published after its exit was noticed: that message can only be from a new process (one
+    in flight from the dead one was published before). The recorder discovers the new
+    publisher on its own, seconds after the node's other subscribers under load, so "its
+    subscribers receive it again" does not mean "it is recorded again".
+
+    :param reqs: the run's requirements (:func:`requirements`, names resolved as
+        :class:`GraphCheck` has them): which topics each node publishes.
+    """
+
+    def __init__(self, reqs: Sequence[tuple[str, str, str]]) -> None:
+        self._pubs: dict[str, list[str]] = {}
+        for node, kind, topic in reqs:
+            if kind == 'pub' and node != ANY_DRIVER:
+                self._pubs.setdefault(node, []).append(topic)
+        self._exited: dict[str, int] = {}  # node -> when its exit was noticed (ROS ns)
+
+    def exited(self, node: str, at_ns: int) -> None:
+        """``node``'s process was noticed gone at ``at_ns`` (system clock, ns)."""
+        if self._pubs.get(node):
+            self._exited[node] = at_ns
+
+    def back(self, counters: Mapping[str, Any], now_ns: int
+             ) -> list[tuple[str, list[str], float]]:
+        """The nodes back since the last call, each with its topics and the time from its
+        exit to ``now_ns`` (s). ``counters``: the recorder's (:meth:`counters`)."""
+        out = []
+        for node, at in list(self._exited.items()):
+            tps = self._pubs[node]
+            if all(tp in counters and counters[tp].last_publish_ns > at for tp in tps):
+                del self._exited[node]
+                out.append((node, tps, (now_ns - at) / NS_PER_S))
+        return out
+
+    @property
+    def waiting(self) -> list[str]:
+        """The nodes that exited and are not back yet."""
+        return sorted(self._exited)
 
 
 #: what rmw reports for an endpoint whose participant's node names are not yet discovered

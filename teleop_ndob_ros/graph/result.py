@@ -74,6 +74,8 @@ class RunResult:
     recorder_wait_s: float = 0.0
     #: nodes whose process exited while the run went on (``allow_restart``)
     restarted: list[str] = field(default_factory=list)
+    #: of those, the ones recorded again, with the time from the exit to then (s)
+    rejoined: dict[str, float] = field(default_factory=dict)
     verdict: Verdict | None = None
     strict: bool = False
     slow_steps: int = 0
@@ -117,6 +119,7 @@ class RunResult:
             'steps_per_s': self.steps_per_s, 'real_time_factor': self.real_time_factor,
             'node_exit_codes': self.node_exit_codes, 'bag': self.bag_path,
             'cpu_pct_per_node': self.cpu_pct, 'recorder_wait_s': self.recorder_wait_s,
+            'restarted': self.restarted, 'rejoined': self.rejoined,
         })
         if self.metrics_error:
             out['metrics_error'] = self.metrics_error

@@ -51,6 +51,7 @@ from .readiness import (
     UNNAMED,
     DiagnosticsTap,
     GraphCheck,
+    RejoinWatch,
     other_rig,
     requirements,
 )
@@ -130,6 +131,7 @@ class GraphRun:
         self.recorder: Any = None
         self.replay: Any = None
         self.check: GraphCheck | None = None
+        self.rejoin: RejoinWatch | None = None
         self.sigs = Signals()
         self.ex: Any = None
         self.view: Any = None  # nodes.viewer.RunView: the 3-D scene, --view's server
@@ -180,6 +182,7 @@ class GraphRun:
             local_nodes=[self.coord, self.recorder, *self.in_process.values(),
                          *([self.replay] if self.replay else [])])
         self.check.remote = [n for p in self.procs for n in p.nodes]
+        self.rejoin = RejoinWatch(self.check.reqs)
         self.check.reports = self.diag_tap.latest
         if not self._wait_graph({'coordinator': 1, 'recorder': 1, **dict.fromkeys(nodes, 1)}):
             return
@@ -417,7 +420,7 @@ class GraphRun:
             state_timeout_s=self.rig.ttc.state_timeout_s,
             interrupted=result.interrupted is not None,
             watchdog_diagnostics=self.at_end if self.at_end else None,
-            restarted=frozenset(result.restarted))
+            restarted=frozenset(result.restarted), rejoined=dict(result.rejoined))
         result.verdict = verdict = judge(facts, self.thresholds)
         for node, vals in facts.diagnostics.items():
             counts = {k: int(x) for k, x in vals.items()
@@ -560,6 +563,9 @@ class GraphRun:
             msg = f'{p.group.describe()} (pid {p.pid}) {exit_description(rc)}{at}'
             if allow_restart:
                 result.restarted.extend(p.nodes)
+                if self.rejoin is not None:
+                    for node in p.nodes:
+                        self.rejoin.exited(node, time.time_ns())
                 print(f'run: {msg}; --allow-restart: going on (restart it on domain '
                       f'{result.domain_id} with --params-file {result.params_file})',
                       file=sys.stderr, flush=True)
@@ -594,6 +600,8 @@ class GraphRun:
             if not self._check_nodes(coord.sim_elapsed_s(now),
                                      allow_restart=self.options.allow_restart):
                 return
+            if self.rejoin is not None and self.rejoin.waiting:
+                self._note_rejoined()
             if recorder.write_error is not None:  # disk full: stop at the first write error
                 result.error = (f'recording failed at sim t = {coord.sim_elapsed_s(now):.3f} '
                                 f's: {recorder.write_error}')
@@ -619,6 +627,15 @@ class GraphRun:
                             f'{recorder.write_error}')
             return
         result.ok = True
+
+    def _note_rejoined(self) -> None:
+        """Say when a restarted node is recorded again (stderr, the result's ``rejoined``)."""
+        assert self.rejoin is not None
+        for node, tps, s in self.rejoin.back(self.recorder.counters(), time.time_ns()):
+            self.result.rejoined[node] = round(s, 3)
+            print(f'run: {node} is back: the recording has its '
+                  f'{", ".join(t.lstrip("/") for t in tps)} again, {s:.1f} s after it exited',
+                  file=sys.stderr, flush=True)
 
     def _slow_step(self, now: float, next_graph_check: list[float]) -> str | None:
         """A step past the step timeout: what it waits for, or None (and the error set)

@@ -203,6 +203,8 @@ class RunFacts:
     :param restarted: nodes whose process exited during the run (``--allow-restart``): a
         restarted node counts its messages from zero and publishes before the recorder has
         matched it, so its topics' recorder loss cannot be judged (a degraded finding says so).
+    :param rejoined: of those, the ones recorded again (:class:`~.readiness.RejoinWatch`),
+        with the time from the exit to then (s).
     """
 
     timing: str
@@ -220,6 +222,7 @@ class RunFacts:
     interrupted: bool = False
     watchdog_diagnostics: Mapping[str, Mapping[str, str]] | None = None
     restarted: frozenset[str] = frozenset()
+    rejoined: Mapping[str, float] = field(default_factory=dict)
 
 
 def _int(v: str | None) -> int:
@@ -244,9 +247,12 @@ def judge(facts: RunFacts, thresholds: Thresholds | None = None) -> Verdict:
     published: dict[str, int] = {}
     unjudged: set[str] = set()  # topics of restarted nodes: no loss judged
     for node in sorted(facts.restarted):
+        back = facts.rejoined.get(node)
+        again = (f'recorded again {back:.1f} s after it exited' if back is not None
+                 else 'not recorded again before the end')
         degraded.append(Finding(DEGRADED, 'restarted',
-                                f'{node} exited during the run (--allow-restart): the '
-                                "recorder's loss on its topics is not judged", node))
+                                f'{node} exited during the run (--allow-restart), {again}: '
+                                "the recorder's loss on its topics is not judged", node))
     for node, vals in sorted(facts.diagnostics.items()):
         rej: dict[str, int] = {}
         for key, value in vals.items():

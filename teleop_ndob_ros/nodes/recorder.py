@@ -141,11 +141,16 @@ class TopicCounters:
     :param recorded: messages written to the bag.
     :param published: messages the publisher sent since the first one received, from its
         publication sequence numbers (meaningful with one publisher; 0 if unknown).
+    :param last_publish_ns: when the newest recorded message was published: a message
+        published after a process died is from its successor (``--allow-restart``).
     """
 
     received: int
     recorded: int
     published: int
+    #: the latest publish time (DDS source timestamp, ns) among the recorded messages; 0
+    #: before the first
+    last_publish_ns: int = 0
 
     @property
     def lost(self) -> int:
@@ -221,8 +226,8 @@ def _qos_spec(qos: Any) -> QosProfileSpec:
 class _Entry:
     """One recorded topic: its rcl subscription, channel and counters."""
 
-    __slots__ = ('channel', 'handle', 'index', 'max_seq', 'min_seq', 'msg_class', 'name',
-                 'received', 'recorded', 'stamped', 'tap', 'type_name')
+    __slots__ = ('channel', 'handle', 'index', 'last_pub', 'max_seq', 'min_seq', 'msg_class',
+                 'name', 'received', 'recorded', 'stamped', 'tap', 'type_name')
 
     def __init__(self, index: int, name: str, type_name: str, msg_class: Any, handle: Any,
                  channel: int) -> None:
@@ -240,6 +245,7 @@ class _Entry:
         self.recorded = 0
         self.min_seq = 0
         self.max_seq = 0
+        self.last_pub = 0
         self.tap: Tap | None = None
 
 
@@ -561,6 +567,8 @@ class RecorderNode(Node):
                 self._fail(exc)
                 return
             e.recorded += 1
+            if pub > e.last_pub:
+                e.last_pub = pub
 
     def _fail(self, exc: BagError) -> None:
         self._write_error = exc
@@ -598,7 +606,7 @@ class RecorderNode(Node):
         with self._lock:
             entries = list(self._entries)
         return {e.name: TopicCounters(
-            e.received, e.recorded, e.max_seq - e.min_seq + 1 if e.max_seq else 0)
+            e.received, e.recorded, e.max_seq - e.min_seq + 1 if e.max_seq else 0, e.last_pub)
             for e in entries}
 
     def close(self, final_records: Callable[[], Mapping[str, Mapping[str, str]]] | None = None

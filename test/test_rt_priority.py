@@ -74,3 +74,20 @@ def test_the_priority_from_the_runner(monkeypatch: pytest.MonkeyPatch, value: st
     else:
         monkeypatch.setenv(rt.RT_PRIORITY_ENV, value)
     assert rt.priority_from_env() == expected
+
+
+@pytest.mark.parametrize('timing, prio, expected', [('realtime', 50, [50]), ('realtime', 0, []),
+                                                    ('lockstep', 50, [])])
+def test_the_runner_takes_the_nodes_priority(monkeypatch: pytest.MonkeyPatch, timing: str,
+                                             prio: int, expected: list[int]) -> None:
+    # Below the nodes the recorder is starved whenever they hold the cores, and their
+    # reliable writers' resends starve it further until their history is overwritten: the
+    # runner (recorder, coordinator) runs at the nodes' own priority, or not at FIFO at all.
+    from types import SimpleNamespace
+
+    asked: list[int] = []
+    monkeypatch.setattr(rt, 'set_fifo', lambda p: (asked.append(p), (1, None))[1])
+    common = SimpleNamespace(timing=timing, rt_priority=prio)
+    assert rt.take_runner_priority(common) is None
+    assert asked == expected
+    assert rt.node_priority(common) == (expected[0] if expected else 0)

@@ -325,7 +325,7 @@ class GraphRun:
         return rt.node_priority(self.rig.common)
 
     def _runner_priority(self) -> None:
-        why = rt.take_runner_priority(self.rig.common, single_process=self.result.single_process)
+        why = rt.take_runner_priority(self.rig.common)
         if why is not None:
             self.progress.line(f'run: warning: {why}')
 

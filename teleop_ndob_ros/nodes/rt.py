@@ -4,11 +4,16 @@ controller manager does for its loop (its ``thread_priority`` parameter).
 With ``common.rt_priority`` N > 0 (``run --rt-priority N``; 0, the default, keeps the normal
 scheduler) a realtime run's node processes take ``SCHED_FIFO`` N before rclpy starts a
 thread (the runner passes N in :data:`RT_PRIORITY_ENV`), so every thread inherits it: the
-executor's, the middleware's. The runner takes N - :data:`RUNNER_PRIORITY_BELOW` (its
-recorder and coordinator; with the nodes in its own process, N). A period's tick, its
-messages and their delivery then preempt everything at normal priority. Measured here at
-1 kHz in ``sides`` (docs/performance.md, "Realtime priority"): 14-28 % of the periods
-missed on the normal scheduler, 1-6 % at ``SCHED_FIFO``, on a shared 2-core host.
+executor's, the middleware's. The runner (its recorder and coordinator) takes N too. A
+period's tick, its messages and their delivery then preempt everything at normal priority.
+
+The runner at the nodes' priority, not below it: below them, its recorder is starved
+whenever the nodes' threads hold both cores, their reliable writers resend what it has not
+acknowledged, which takes more CPU at the nodes' priority, and the recorder falls further
+behind until the writers' history (``pub_depth``) is overwritten. At 1 kHz in ``sides`` on
+this 2-core host the runner 10 below lost 6,119-7,391 messages in each of 3 runs of 10 s
+(the verdict failed and said so); at the nodes' priority, alternated with them, none
+(docs/performance.md, "Realtime priority").
 
 Without the permission (``CAP_SYS_NICE``, or an ``rtprio`` limit in
 ``/etc/security/limits.conf``, as ros2_control's documentation sets up) the process says so
@@ -27,12 +32,6 @@ from typing import Any
 #: the environment variable the runner gives a realtime run's node processes: the priority
 #: to take before rclpy starts a thread, so that every thread it starts inherits it
 RT_PRIORITY_ENV = 'TELEOP_NDOB_RT_PRIORITY'
-#: the runner (recorder, coordinator) runs this far below the nodes' priority, at
-#: SCHED_FIFO too (graph/run.py): a node's tick preempts it, and it preempts everything at
-#: normal priority, so the recorder is never starved.
-RUNNER_PRIORITY_BELOW = 10
-
-
 def set_fifo(priority: int) -> tuple[int, str | None]:
     """Every thread of this process at ``SCHED_FIFO`` ``priority``: ``(threads set, None)``,
     or ``(0, why not)`` when the scheduler refused (nothing is changed then)."""
@@ -94,18 +93,13 @@ def node_priority(common: Any) -> int:
     return int(common.rt_priority) if common.timing == 'realtime' else 0
 
 
-def take_runner_priority(common: Any, *, single_process: bool) -> str | None:
-    """The runner's own SCHED_FIFO, before rclpy starts its threads (they inherit it): with
-    the nodes in other processes :data:`RUNNER_PRIORITY_BELOW` below theirs (the recorder's
-    threads, the coordinator), so a node's tick preempts a chunk being compressed and the
-    recorder still preempts everything at normal priority (left on the normal scheduler it
-    was starved and lost messages: 5 s at 1 kHz in ``sides``, 255 of 5,004 on a topic);
-    with the nodes in its own process, at theirs. Returns the warning of a refusal, or
-    None."""
+def take_runner_priority(common: Any) -> str | None:
+    """The runner's own SCHED_FIFO, before rclpy starts its threads (they inherit it): the
+    nodes' priority, so that the recorder is never starved by them (see the module
+    docstring; left on the normal scheduler it lost 255 of 5,004 messages on a topic in 5 s
+    at 1 kHz in ``sides``). Returns the warning of a refusal, or None."""
     prio = node_priority(common)
     if prio <= 0:
         return None
-    if not single_process:
-        prio = max(1, prio - RUNNER_PRIORITY_BELOW)
     _done, why = set_fifo(prio)
     return None if why is None else refusal_hint(prio, why)

@@ -8,11 +8,12 @@ import pytest
 from teleop_ndob_ros.view.messages import JointStateDecoder, joint_state_arrays, typestore
 
 
-def _msg(stamp: int, names: list[str], p: list[float], v: list[float], e: list[float]) -> bytes:
+def _msg(stamp: int, names: list[str], p: list[float], v: list[float], e: list[float],
+         frame_id: str = 'base') -> bytes:
     t = typestore().types
     msg = t['sensor_msgs/msg/JointState'](
         header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
-            sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id='base'),
+            sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=frame_id),
         name=names, position=np.array(p), velocity=np.array(v), effort=np.array(e))
     return bytes(typestore().serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
 
@@ -33,6 +34,38 @@ def test_one_decoder_follows_a_topic_whose_layout_changes() -> None:
         assert got[0] == stamp
         for arr, ref in zip(got[1:], (want.position, want.velocity, want.effort)):
             np.testing.assert_array_equal(arr, ref)
+
+
+def test_a_new_frame_id_text_in_every_message_is_read_without_a_new_layout(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # The rig tags each message in its frame id (nodes/auth.py): same length, new text. The
+    # decoder reads such a stream with the layout of its first message, and still agrees
+    # with rosbags when the frame id's length, the names or the counts change.
+    from teleop_ndob_ros.view import messages
+
+    parsed: list[int] = []
+    real = messages.joint_state_layout
+
+    def counting(data: bytes) -> object:
+        parsed.append(len(data))
+        return real(data)
+
+    monkeypatch.setattr(messages, 'joint_state_layout', counting)
+    rng = np.random.default_rng(11)
+    decode = JointStateDecoder()
+    frames = [f'ndob1:{k:016x}' for k in rng.integers(0, 2**62, size=60)]
+    for k, frame in enumerate(frames):
+        names = ['j1', 'j2'] if k < 40 else ['j1', 'k2']  # same length, other text
+        if k >= 50:
+            frame = frame + 'xyz'  # the frame id's length changes: the offsets move
+        p, v, e = rng.normal(size=(3, 2)).tolist()
+        data = _msg(10**9 + k, names, p, v, e, frame_id=frame)
+        want = typestore().deserialize_cdr(data, 'sensor_msgs/msg/JointState')
+        got = decode(data)
+        assert got[0] == 10**9 + k
+        for arr, ref in zip(got[1:], (want.position, want.velocity, want.effort)):
+            np.testing.assert_array_equal(arr, ref)
+    assert len(parsed) == 3, parsed  # the first message, the new names, the longer frame id
 
 
 def test_bytes_that_are_no_joint_state_are_refused() -> None:

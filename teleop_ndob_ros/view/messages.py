@@ -159,18 +159,25 @@ class JointStateDecoder:
     """:func:`joint_state_arrays` for one topic, parsing the layout only when it changes.
 
     A topic's messages share their layout (names, counts); the key that proves it is every
-    byte before the first float (frame id, names, first count) and the other two counts. A
-    message the layout parser refuses (big endian, trailing bytes from the middleware) goes
-    through :func:`~teleop_ndob_ros.bag.codec.parse_joint_state`.
+    byte before the first float but the frame id's text (its length, the names, the first
+    count) and the other two counts. The frame id's text is left out because the rig's
+    messages carry their authentication tag there (``nodes/auth.py``): a new text in every
+    message, of the same length, which moves nothing. With it in the key, every message of
+    a tagged topic parsed its layout anew. A message the layout parser refuses (big
+    endian, trailing bytes from the middleware) goes through
+    :func:`~teleop_ndob_ros.bag.codec.parse_joint_state`.
     """
 
     def __init__(self) -> None:
         self._layout: Any = None
         self._key = b''
         self._counts: tuple[int, ...] = ()
+        self._frame = (12, 0)  # (offset, length) of the frame id's text
 
     def _key_of(self, data: bytes, first: int) -> bytes:
-        return data[12:first] + b''.join(data[c:c + 4] for c in self._counts)
+        off, n = self._frame
+        return (data[12:off] + data[off + n:first]
+                + b''.join(data[c:c + 4] for c in self._counts))
 
     def __call__(self, data: bytes) -> tuple[int, FloatArray, FloatArray, FloatArray]:
         lay = self._layout
@@ -190,6 +197,7 @@ class JointStateDecoder:
                 end = off + 8 * n
                 counts.append(end + (-(end - 4)) % 4)
             self._layout, self._counts = lay, tuple(counts)
+            self._frame = lay.free[0]
             self._key = self._key_of(data, lay.arrays[0][0])
         (p, np_), (v, nv), (e, ne) = lay.arrays
         return (stamp_of(data), np.frombuffer(data, '<f8', np_, p),

@@ -84,8 +84,7 @@ def heatmap(grid: np.ndarray, l_scales: list[float], p_gains: list[float], path:
     finite = grid[np.isfinite(grid) & (grid > 0)]
     fig, ax = plt.subplots(figsize=(max(6.4, 1.6 + 0.8 * len(p_gains)),
                                     max(4.8, 1.8 + 0.6 * len(l_scales))))
-    cmap = plt.get_cmap('viridis').copy()
-    cmap.set_bad('0.75')
+    cmap = plt.get_cmap('viridis').with_extremes(bad='0.75')  # a copy: the registered map stays
     norm = LogNorm(vmin=finite.min(), vmax=finite.max()) if finite.size else None
     im = ax.imshow(np.ma.masked_invalid(grid), origin='lower', aspect='auto', cmap=cmap,
                    norm=norm)

@@ -32,6 +32,8 @@ from typing import Any
 #: the environment variable the runner gives a realtime run's node processes: the priority
 #: to take before rclpy starts a thread, so that every thread it starts inherits it
 RT_PRIORITY_ENV = 'TELEOP_NDOB_RT_PRIORITY'
+
+
 def set_fifo(priority: int) -> tuple[int, str | None]:
     """Every thread of this process at ``SCHED_FIFO`` ``priority``: ``(threads set, None)``,
     or ``(0, why not)`` when the scheduler refused (nothing is changed then)."""

@@ -33,6 +33,7 @@ import bisect
 import contextlib
 import importlib
 import json
+import signal
 import sys
 import threading
 import time
@@ -704,6 +705,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """``recorder --out DIR [--topics ...] [--all]`` (ROS arguments after ``--ros-args``)."""
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
     args_in = list(sys.argv if argv is None else ['recorder', *argv])
@@ -715,7 +717,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BagError, ValueError) as exc:
         print(f'recorder: error: {exc}', file=sys.stderr)
         return 2
-    rclpy.init(args=args_in)
+    # Our own SIGINT/SIGTERM handlers, as nodes/base.py's run_nodes has them: rclpy's
+    # shut the context down from the signal, and a spin_once between its rclpy.ok() and
+    # its wait then raised "context is not valid" (exit 1 on Ctrl-C, 1 suite run in 6).
+    stop: list[int] = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, _frame: stop.append(signum))
+    rclpy.init(args=args_in, signal_handler_options=SignalHandlerOptions.NO)
     node: RecorderNode | None = None
     executor: Executor | None = None
     try:
@@ -724,7 +732,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         executor.add_node(node)
         # EventsExecutor.spin() of rclpy 7.1.6 busy-loops here without dispatching timers
         # and does not return on SIGINT (measured); spin_once does both right.
-        while rclpy.ok():
+        while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -1,8 +1,10 @@
-"""The bulk path of ``record_result`` (:mod:`teleop_ndob_ros.bag.bulk`) against the
-per-message one: the same SimResult written both ways gives the same bag, read by mcap's
-readers (with the summary and the index, and by a summary-less scan), by rosbags'
-AnyReader, by ``teleop-ndob info`` and ``metrics``; and the records it builds by hand are
-the ones mcap's own ``Message.write`` builds."""
+"""The bulk paths (:mod:`teleop_ndob_ros.bag.bulk`) against mcap's own per-message one:
+the same SimResult written through ``record_result``'s bulk path and message by message
+through mcap's ``Writer.add_message`` gives the same bag, read by mcap's readers (with the
+summary and the index, and by a summary-less scan), by rosbags' AnyReader, by
+``teleop-ndob info`` and ``metrics``; :meth:`BagWriter.write`'s chunks, written at once
+(``pending_block``), are the bytes mcap's ``add_message`` writes; and the records built by
+hand are the ones mcap's own ``Message.write`` builds."""
 
 from __future__ import annotations
 
@@ -44,6 +46,12 @@ Row = tuple[str, int, int, int, bytes]  # topic, log time, publish time, sequenc
 
 
 @pytest.fixture
+def mcap_per_message(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every chunk through mcap's own ``Writer.add_message``: the reference."""
+    monkeypatch.setattr(writer_mod, 'chunk_internals', lambda _w: None)
+
+
+@pytest.fixture
 def no_wall_clock(monkeypatch: pytest.MonkeyPatch) -> None:
     """The per-message path also closes a chunk after ``chunk_interval_s`` of wall time;
     freeze its clock so that the reference does not depend on the machine's speed."""
@@ -79,6 +87,7 @@ def bags(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactor
         mp.setattr(BagWriter, 'write', counting_write)
         fast = record_result(res, rig, root / 'bulk' / 'bag', scenario=scenario, argv=['x'])
         assert calls['writes'] == 0 and calls['chunks'] > 3, f'no bulk path: {calls}'
+        mp.setattr(writer_mod, 'chunk_internals', lambda _w: None)  # mcap's add_message
         slow = record_result(res, rig, root / 'per_message' / 'bag', scenario=scenario,
                              argv=['x'], bulk=False)
         assert calls['writes'] > 0
@@ -194,11 +203,12 @@ def test_payloads_of_varying_size_go_message_by_message(
 
     monkeypatch.setattr(record, 'sample_payloads', ragged)
     assert record.fixed_rows(ragged(res, rig)[1][1]) is None
-    chunks = []
-    monkeypatch.setattr(writer_mod, 'add_chunk', lambda *a: chunks.append(a))
+    blocks = []
+    monkeypatch.setattr(BagWriter, 'write_records', lambda *a: blocks.append(a))
     a = record_result(res, rig, tmp_path / 'a' / 'bag', scenario=scenario)
+    assert blocks == []
+    monkeypatch.setattr(writer_mod, 'chunk_internals', lambda _w: None)
     b = record_result(res, rig, tmp_path / 'b' / 'bag', scenario=scenario, bulk=False)
-    assert chunks == []
     assert _mcap(a).read_bytes() == _mcap(b).read_bytes()
     assert any(len(r[4]) % 2 for r in _scanned(a))
 
@@ -258,9 +268,10 @@ def test_write_records_out_of_order_or_without_internals_is_write_by_write(
                 w.write_records(block)
         return tmp_path / name / 'bag'
 
-    ref = _mcap(bag('ref', 'write')).read_bytes()
-    assert _mcap(bag('unsorted', 'block')).read_bytes() == ref
+    live = _mcap(bag('live', 'write')).read_bytes()
+    assert _mcap(bag('unsorted', 'block')).read_bytes() == live
     monkeypatch.setattr(writer_mod, 'chunk_internals', lambda _w: None)
+    assert _mcap(bag('ref', 'write')).read_bytes() == live
     sorted_log = np.sort(log)
     with BagWriter(tmp_path / 'noint' / 'bag') as w:
         cid = w.add_topic('/a', 'std_msgs/msg/Float64MultiArray')
@@ -281,6 +292,7 @@ def test_write_records_rejects_an_unknown_channel(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize('chunk_size', [47, 53, 74, 94, 106, 141, 212, 329, 330, 1000, 1601])
 def test_chunks_are_cut_where_write_cuts_them(tmp_path: Path, chunk_size: int,
+                                              monkeypatch: pytest.MonkeyPatch,
                                               no_wall_clock: None) -> None:
     """Small chunks around the sizes where a record or a payload ends exactly on
     ``chunk_size`` (records of 47 and 36 bytes, payloads of 16 and 5, 53 bytes every 3
@@ -305,7 +317,10 @@ def test_chunks_are_cut_where_write_cuts_them(tmp_path: Path, chunk_size: int,
                             w.write(cid, data, int(log[k]), int(log[k]), sequence=k)
         return _mcap(tmp_path / name / 'bag').read_bytes()
 
-    assert bag('bulk', True) == bag('write', False)
+    live = bag('write', False)
+    assert bag('bulk', True) == live
+    monkeypatch.setattr(writer_mod, 'chunk_internals', lambda _w: None)
+    assert bag('mcap', False) == live
 
 
 def test_sampled_block_rejects_ragged_rows_and_extras_outside_the_run() -> None:
@@ -314,3 +329,63 @@ def test_sampled_block_rejects_ragged_rows_and_extras_outside_the_run() -> None:
         sampled_block(t, t, t, [(1, np.zeros((3, 8), np.uint8))])
     with pytest.raises(ValueError, match=r'extras after samples \[4\]: expected sample'):
         sampled_block(t, t, t, [(1, np.zeros((4, 8), np.uint8))], [(4, 1, b'x')])
+
+
+@pytest.mark.parametrize('chunk_size', [64, 997, 4096, 1 << 20])
+def test_live_chunks_are_the_bytes_mcap_add_message_writes(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, chunk_size: int) -> None:
+    """What the recorder writes: :meth:`BagWriter.write` one message at a time, payloads of
+    0-299 bytes on three channels, log times out of order (each chunk is sorted), chunks
+    closed on size and on a (fake) wall-clock interval. Closed at once through
+    ``pending_block``, the file is byte for byte the one mcap's ``add_message`` writes."""
+    rng = np.random.default_rng(11)
+    n = 3000
+    sizes = rng.integers(0, 300, n)
+    data = [rng.integers(0, 256, int(k), dtype=np.uint8).tobytes() for k in sizes]
+    chan = rng.integers(0, 3, n)
+    log = rng.integers(0, 10**9, n)
+    clock = {'t': 0.0}
+    monkeypatch.setattr(writer_mod, 'time', types.SimpleNamespace(monotonic=lambda: clock['t']))
+
+    def bag(name: str) -> bytes:
+        clock['t'] = 0.0
+        with BagWriter(tmp_path / name / 'bag', chunk_size=chunk_size,
+                       chunk_interval_s=1.0) as w:
+            ids = [w.add_topic(f'/t{i}', 'std_msgs/msg/Float64MultiArray') for i in range(3)]
+            for k in range(n):
+                clock['t'] += 0.004  # an interval close every 250 messages
+                w.write(ids[int(chan[k])], data[k], int(log[k]), int(log[k]) + 7,
+                        sequence=2**32 - 5 + k)
+        return _mcap(tmp_path / name / 'bag').read_bytes()
+
+    blocks = []
+    pending_block = writer_mod.pending_block
+
+    def counted(messages: Any) -> Any:
+        blocks.append(len(messages))
+        return pending_block(messages)
+
+    monkeypatch.setattr(writer_mod, 'pending_block', counted)
+    live = bag('live')
+    assert sum(blocks) == n and len(blocks) >= n // 250
+    monkeypatch.setattr(writer_mod, 'chunk_internals', lambda _w: None)
+    assert bag('mcap') == live
+    rows = _scanned(tmp_path / 'live' / 'bag')
+    assert sorted(r[4] for r in rows) == sorted(data)
+
+
+def test_pending_block_builds_what_mcap_message_write_builds() -> None:
+    """Records, offsets and columns of ``pending_block`` against mcap's ``Message.write``."""
+    from teleop_ndob_ros.bag.bulk import pending_block
+
+    msgs = [(5, 0, 3, b'', 6, 0), (5, 1, 1, b'\x01' * 40, 9, 2**32 - 1),
+            (2**63 - 1, 2, 2, bytes(range(256)), 0, 7)]
+    block = pending_block(msgs)
+    want = [_message_bytes(cid, seq, log, pub, d) for log, _n, cid, d, pub, seq in msgs]
+    assert block.records.tobytes() == b''.join(want)
+    assert np.diff(block.starts).tolist() == [len(w) for w in want]
+    assert [block.data(i) for i in range(3)] == [m[3] for m in msgs]
+    assert block.channel_id.tolist() == [3, 1, 2]
+    assert block.log_time.tolist() == [5, 5, 2**63 - 1]
+    assert block.publish_time.tolist() == [6, 9, 0]
+    assert block.sequence.tolist() == [0, 2**32 - 1, 7]

@@ -10,6 +10,10 @@ handed to mcap's chunk builder in one piece (:func:`add_chunk`); mcap's Writer t
 compresses it, writes the Chunk, its Message Index records and its Chunk Index, and keeps
 the Statistics and the summary as it does for ``add_message``.
 
+The recorder's live chunks take the same road: :func:`pending_block` packs the Message
+records of one closed chunk of :class:`.BagWriter` (any sizes, any channels) and
+:func:`add_chunk` hands them over, cut by :func:`chunk_spans` where ``add_message`` cuts.
+
 The hand-written part is only the byte layout of two records, from the MCAP specification
 (https://mcap.dev/spec):
 
@@ -64,6 +68,9 @@ I64Array = npt.NDArray[np.int64]
 MESSAGE_HEADER = np.dtype([('opcode', 'u1'), ('length', '<u8'), ('channel_id', '<u2'),
                            ('sequence', '<u4'), ('log_time', '<u8'), ('publish_time', '<u8')])
 _INDEX_HEADER = struct.Struct('<BQHI')
+_MESSAGE_PACK = struct.Struct('<BQHIQQ').pack  # the same 31 bytes, one message at a time
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)
+_MESSAGE_LENGTH = MESSAGE_HEADER.itemsize - 9  # a record's length leaves out opcode, length
 
 
 @dataclass(frozen=True)
@@ -175,6 +182,36 @@ def sampled_block(log_time: I64Array, publish_time: I64Array, sequence: npt.Arra
         sequence=seq[sample])
 
 
+def pending_block(messages: Sequence[tuple[int, int, int, bytes, int, int]]) -> RecordBlock:
+    """The Message records of ``messages`` in their order: :class:`.BagWriter`'s open chunk,
+    ``(log_time, arrival, channel_id, data, publish_time, sequence)`` each, sorted by log
+    time, of any sizes and channels (the recorder's live path, where :func:`sampled_block`
+    needs a grid of one layout per channel).
+
+    Only the 31-byte header is packed message by message (one ``struct`` call); the rest is
+    one join and numpy. Measured (the recorder benchmark's 8 topics, 20,000 messages, quiet
+    2-core development machine): 0.26 us a message to build, against 3.0-3.5 us a message
+    for mcap's ``Writer.add_message`` on the same messages (``raw_mcap_cpu_us_per_msg``).
+
+    :param messages: at least one; sequences already within 32 bits, times non-negative
+        (:meth:`.BagWriter.write` checks both).
+    """
+    parts: list[bytes] = []
+    add = parts.append
+    for log, _n, cid, data, pub, seq in messages:
+        add(_MESSAGE_PACK(_MESSAGE_OPCODE, _MESSAGE_LENGTH + len(data), cid, seq, log, pub))
+        add(data)
+    log_t, _arrival, cids, datas, pub_t, seqs = zip(*messages)
+    m = len(datas)
+    starts = np.zeros(m + 1, np.int64)
+    np.cumsum(np.fromiter(map(len, datas), np.int64, m) + MESSAGE_HEADER.itemsize,
+              out=starts[1:])
+    return RecordBlock(
+        records=np.frombuffer(b''.join(parts), np.uint8), starts=starts,
+        channel_id=np.array(cids, np.uint16), log_time=np.array(log_t, np.int64),
+        publish_time=np.array(pub_t, np.int64), sequence=np.array(seqs, np.uint32))
+
+
 def _message_record(cid: int, seq: int, log: int, pub: int, data: bytes) -> bytes:
     rb = RecordBuilder()
     Message(channel_id=cid, log_time=log, data=data, publish_time=pub, sequence=seq).write(rb)
@@ -182,8 +219,8 @@ def _message_record(cid: int, seq: int, log: int, pub: int, data: bytes) -> byte
     return record
 
 
-def chunk_spans(block: RecordBlock, chunk_size: int, *, open_bytes: int = 0
-                ) -> list[tuple[int, int]]:
+def chunk_spans(block: RecordBlock, chunk_size: int, *, open_bytes: int = 0,
+                one_open_chunk: bool = False) -> list[tuple[int, int]]:
     """The messages ``[a, b)`` of each chunk, cut as the per-message path cuts them.
 
     ``BagWriter.write`` closes its open chunk after the message that brings its payload
@@ -192,6 +229,9 @@ def chunk_spans(block: RecordBlock, chunk_size: int, *, open_bytes: int = 0
 
     :param open_bytes: bytes already in mcap's open chunk (Schema and Channel records not
         yet written in a chunk).
+    :param one_open_chunk: ``block`` is one chunk ``BagWriter.write`` closed (its messages
+        sorted by log time, so the payload sums of the order they came in are gone): only
+        mcap's cuts.
     """
     rec = block.starts - block.starts[0]  # record bytes before message i
     pay = rec - np.arange(len(rec)) * MESSAGE_HEADER.itemsize
@@ -199,7 +239,8 @@ def chunk_spans(block: RecordBlock, chunk_size: int, *, open_bytes: int = 0
     spans: list[tuple[int, int]] = []
     i, held = 0, open_bytes
     while i < m:
-        end = min(max(int(np.searchsorted(pay, pay[i] + chunk_size, 'left')), i + 1), m)
+        end = m if one_open_chunk else min(
+            max(int(np.searchsorted(pay, pay[i] + chunk_size, 'left')), i + 1), m)
         s = i
         while s < end:
             e = int(np.searchsorted(rec, rec[s] + chunk_size - held, 'right'))

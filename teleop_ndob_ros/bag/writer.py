@@ -20,6 +20,11 @@ written straight to the file descriptor (no user-space buffer), so a killed run 
 most the chunk in progress and stays readable (:func:`teleop_ndob_ros.bag.info.reindex`
 rebuilds the summary and metadata.yaml).
 
+A closed chunk's messages are packed into Message records at once
+(:func:`.bulk.pending_block`) and handed to mcap's chunk builder where its ``add_message``
+would take them one by one: the same bytes, under half the CPU per message
+(docs/bags.md, "Live chunks").
+
 :meth:`BagWriter.write_records` takes many messages at once (a :class:`.bulk.RecordBlock`
 of Message records built with numpy, as ``record_result`` builds an offline run) and writes
 them as whole chunks: the same file as :meth:`~BagWriter.write` of each, cut into the same
@@ -50,7 +55,7 @@ from mcap import __version__ as _mcap_version
 from mcap.writer import CompressionType, IndexType, Writer
 
 from .. import __version__ as _package_version
-from .bulk import RecordBlock, add_chunk, chunk_internals, chunk_spans
+from .bulk import RecordBlock, add_chunk, chunk_internals, chunk_spans, pending_block
 from .errors import BagExistsError, BagWriteError
 from .metadata import BagMetadata, TopicMetadata
 from .msgdefs import MessageDefinition, get_message_definition, normalize_type_name
@@ -429,6 +434,14 @@ class BagWriter:
         if not self._pending_sorted:
             pending.sort(key=lambda m: (m[0], m[1]))
         self._pending, self._pending_bytes, self._pending_sorted = [], 0, True
+        internals = chunk_internals(self._writer) if pending else None
+        if internals is not None:  # the records at once (.bulk): the same file, 10x less CPU
+            block = pending_block(pending)
+            for a, b in chunk_spans(block, self._chunk_size, open_bytes=internals[0].count,
+                                    one_open_chunk=True):
+                self._guard(lambda a=a, b=b: add_chunk(self._writer, internals, block, a, b),
+                            'a chunk')
+            return
         add = self._writer.add_message
         for log, _n, cid, data, pub, seq in pending:
             try:

@@ -233,8 +233,6 @@ class GraphRun:
     def _start_runner_nodes(self, ctx: Any) -> None:
         """The recorder, the coordinator and a master replay: in the runner's executor."""
         from ..nodes.recorder import (
-            REALTIME_TAKE_COALESCE_S,
-            TAKE_COALESCE_S,
             RecordedTopic,
             RecorderConfig,
             RecorderNode,
@@ -255,8 +253,7 @@ class GraphRun:
         recorder = self.recorder = RecorderNode(
             RecorderConfig(out_dir=str(self.plan.bag), topics=(
                 *recorded_topics, recorded_topic(topics.ROSOUT, transient_local=True)),
-                overwrite=self.options.overwrite, clock='sim' if self.lockstep else 'ros',
-                take_coalesce_s=TAKE_COALESCE_S if self.lockstep else REALTIME_TAKE_COALESCE_S),
+                overwrite=self.options.overwrite, clock='sim' if self.lockstep else 'ros'),
             run_record=self.plan.record, taps=taps, context=ctx)
         if self.view is not None:
             self.view.record_into(recorder.writer)

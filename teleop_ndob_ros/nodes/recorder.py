@@ -58,17 +58,17 @@ from ..topics import BY_NAME, CLOCK_TYPE, GRAPH_TOPICS, RECORDED_EXTRA, Topic
 _INFINITE_NS = 2**63 - 1
 _CLOCK_TOPIC = '/clock'
 #: after a wake that took messages, the take thread sleeps this long (s) so that the next
-#: wake takes a batch: each wake rebuilds the wait set and takes the GIL from the nodes
-#: (in ``single`` a lockstep step's 9 messages woke it up to 9 times: 30 % fewer steps/s).
-#: Timestamps come from the middleware, so the delay changes no log time; the queues
-#: (``queue_depth`` 1000) hold 1,000x more than a topic sends in that time at 1 kHz.
-TAKE_COALESCE_S = 0.001
-#: the same in a realtime run (the runner's): each wake rebuilds the wait set of every
-#: subscription (Fast DDS attaches and detaches each one), ~300 us of CPU a wake, twice a
-#: period; every 10 ms instead is 10x fewer at 1 kHz. Nothing waits on the recorder in
-#: realtime, and its taps (diagnostics, the slave stream watch, the 3-D scene) take the
-#: middleware's receive times, so 10 ms later changes no figure.
-REALTIME_TAKE_COALESCE_S = 0.01
+#: wake takes a batch: each wake rebuilds the wait set of every subscription (Fast DDS
+#: attaches and detaches each one, ~300 us of CPU a wake) and takes the GIL from the nodes.
+#: Realtime took 10 ms first (10x fewer wakes at 1 kHz); lockstep took 1 ms (in ``single`` a
+#: step's 9 messages had woken it up to 9 times: 30 % fewer steps/s), and then still woke
+#: about once a step; at 10 ms, once every 6-15 steps: the runner's CPU per step 530-684 ->
+#: 497-542 us in ``per-node``, 762-955 -> 746-797 us in ``single`` (3 alternated pairs of
+#: 8 s lockstep runs each). Timestamps come from the middleware, so the delay changes no log
+#: time and no figure; the queues (``queue_depth`` 1000) hold 100x more than a topic sends
+#: in that time at 1 kHz, and a lockstep step waits while the recorder is more than
+#: ``MAX_LAG_STEPS`` (400) steps behind.
+TAKE_COALESCE_S = 0.01
 _CLOCK_HISTORY = 4096  # /clock samples kept to map receive times to sim time
 
 
@@ -106,7 +106,7 @@ class RecorderConfig:
     :param discovery_period_s: how often the graph is checked for new topics, s.
     :param exclude: topics never recorded by ``all_topics``.
     :param take_coalesce_s: after a wake that took messages, wait this long before the
-        next (s; :data:`TAKE_COALESCE_S`, :data:`REALTIME_TAKE_COALESCE_S`).
+        next (s; :data:`TAKE_COALESCE_S`).
     """
 
     out_dir: str

@@ -435,7 +435,7 @@ class BagWriter:
             pending.sort(key=lambda m: (m[0], m[1]))
         self._pending, self._pending_bytes, self._pending_sorted = [], 0, True
         internals = chunk_internals(self._writer) if pending else None
-        if internals is not None:  # the records at once (.bulk): the same file, 10x less CPU
+        if internals is not None:  # the records at once (.bulk): the bytes add_message writes
             block = pending_block(pending)
             for a, b in chunk_spans(block, self._chunk_size, open_bytes=internals[0].count,
                                     one_open_chunk=True):

@@ -16,7 +16,6 @@ layer a subclass of the one below:
 
 from __future__ import annotations
 
-import signal
 import sys
 from collections.abc import Sequence
 from typing import Any, ClassVar
@@ -31,6 +30,7 @@ from .auth import NodeAuth, Verifier
 from .convert import JointStateReader, StampCheck, parse_joint_state
 from .diagnostics import DiagnosedNode
 from .parameters import declare_params
+from .stop_signals import handler_options, stop_signals
 
 
 class RigNode(DiagnosedNode):
@@ -118,10 +118,6 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
 
     :param name: the process's name in its messages (the node's, or ``host``).
     """
-    from rclpy.experimental import EventsExecutor  # type: ignore[attr-defined]
-    from rclpy.signals import SignalHandlerOptions
-    from rclpy.task import Future
-
     from .rt import priority_from_env, set_fifo
     from .security import security_refusal
 
@@ -129,23 +125,20 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
     if refusal is not None:
         print(f'{name}: {refusal}', file=sys.stderr)
         return 2
-    stop: list[int] = []
-    previous: dict[signal.Signals, Any] = {}
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        stop.append(signum)
-
     early = priority_from_env()
     if early:  # a realtime run's process: before rclpy starts a thread (nodes/rt.py)
         set_fifo(early)
-    own_signals = True
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, on_signal)
-    except ValueError:  # not the main thread: leave signals to rclpy
-        own_signals = False
-    rclpy.init(args=args, signal_handler_options=(
-        SignalHandlerOptions.NO if own_signals else SignalHandlerOptions.ALL))
+    with stop_signals() as stop:
+        return _run_nodes(node_classes, args, name, stop)
+
+
+def _run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None, name: str,
+               stop: list[int] | None) -> int:
+    """:func:`run_nodes` once the signals are ours (``stop``; ``None``: rclpy's)."""
+    from rclpy.experimental import EventsExecutor  # type: ignore[attr-defined]
+    from rclpy.task import Future
+
+    rclpy.init(args=args, signal_handler_options=handler_options(stop))
     nodes: list[RigNode] = []
     status = 0
     executor: Any = None
@@ -183,6 +176,4 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
                 executor.remove_node(node)
             node.destroy_node()
         rclpy.try_shutdown()  # type: ignore[attr-defined]
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return status

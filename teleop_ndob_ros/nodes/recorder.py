@@ -33,7 +33,6 @@ import bisect
 import contextlib
 import importlib
 import json
-import signal
 import sys
 import threading
 import time
@@ -54,6 +53,7 @@ from ..bag.codec import leading_stamp_ns
 from ..bag.msgdefs import has_leading_stamp, normalize_type_name
 from ..bag.writer import CLOCK_KEY, RECORDER_RECORD_NAME
 from ..topics import BY_NAME, CLOCK_TYPE, GRAPH_TOPICS, RECORDED_EXTRA, Topic
+from .stop_signals import handler_options, stop_signals
 
 _INFINITE_NS = 2**63 - 1
 _CLOCK_TOPIC = '/clock'
@@ -704,8 +704,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``recorder --out DIR [--topics ...] [--all]`` (ROS arguments after ``--ros-args``)."""
-    from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
     from rclpy.utilities import remove_ros_args
 
     args_in = list(sys.argv if argv is None else ['recorder', *argv])
@@ -717,13 +715,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (BagError, ValueError) as exc:
         print(f'recorder: error: {exc}', file=sys.stderr)
         return 2
-    # Our own SIGINT/SIGTERM handlers, as nodes/base.py's run_nodes has them: rclpy's
-    # shut the context down from the signal, and a spin_once between its rclpy.ok() and
-    # its wait then raised "context is not valid" (exit 1 on Ctrl-C, 1 suite run in 6).
-    stop: list[int] = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _frame: stop.append(signum))
-    rclpy.init(args=args_in, signal_handler_options=SignalHandlerOptions.NO)
+    with stop_signals() as stop:  # Ctrl-C stops the loop, not the context (nodes/stop_signals)
+        return _record(config, args_in, stop)
+
+
+def _record(config: RecorderConfig, args_in: list[str], stop: list[int] | None) -> int:
+    """:func:`main` once the signals are ours (``stop``; ``None``: rclpy's)."""
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=args_in, signal_handler_options=handler_options(stop))
     node: RecorderNode | None = None
     executor: Executor | None = None
     try:

@@ -142,6 +142,11 @@ class CommonParams:
     rt_priority: int = _f(0, 'realtime: SCHED_FIFO priority of every thread of the rig '
                           "processes (as ros2_control's thread_priority, e.g. 50); 0: the "
                           'normal scheduler (nodes/rt.py)', range=(0, 99))
+    cpu_affinity: str = _f('auto', "realtime: 'auto' places the robot side's processes on one "
+                           "CPU and the controller side's on another, the runner on the rest "
+                           "(with two CPUs, the controller side's), within the CPUs the run may "
+                           "use (taskset -c chooses them); '': the system's placement "
+                           '(nodes/rt.py)', choices=('', 'auto'))
 
 
 def _core_field(dc: type, name: str) -> Any:

@@ -150,6 +150,10 @@ def test_bare_realtime_graph_runs_the_rigs_shape_in_each_process_of_the_layout()
     assert all(v > 0 for v in out['cpu_pct_per_node'].values()), out
     assert out['achieved_hz'] and out['commands'] > 0, out
     assert out['latency_p50_us'] is not None and out['recorder_lost'] == 0
+    cpus = sorted(os.sched_getaffinity(0))  # placed as a rig run's processes are
+    assert out['cpu_affinity'] == ({'robot_side': cpus[:1], 'controller_side': cpus[1:2],
+                                    'runner': cpus[2:] or cpus[1:2]} if len(cpus) >= 2 else {})
+    assert os.sched_getaffinity(0) == set(cpus)  # the measuring process's CPUs given back
     keys = set(timing_figures([0, 10_000_000], [0, 10_000_000], [5_000_000], 10_000_000))
     assert keys <= set(out)
 

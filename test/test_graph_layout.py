@@ -9,6 +9,7 @@ what it reports, not on the rate it achieved."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -31,12 +32,15 @@ from teleop_ndob_ros.graph.calibrate import (
 )
 from teleop_ndob_ros.graph.layout import (
     LAYOUTS,
+    ROBOT_SIDE,
     LayoutError,
     ProcessGroup,
+    cpu_placement,
     group_command,
     process_groups,
     resolve_layout,
 )
+from teleop_ndob_ros.graph.placement import RunPlacement
 from teleop_ndob_ros.graph.runner import RunError, run_graph
 from teleop_ndob_ros.nodes.host import HostArgsError, parse_nodes
 from teleop_ndob_ros.params import NODE_NAMES
@@ -67,6 +71,78 @@ def test_sides_leave_out_the_nodes_that_do_not_run() -> None:
     assert groups == [ProcessGroup('controller_side', ('ndob', 'ttc'))]
     assert process_groups('sides', ['human_force', 'master_sim', 'ndob', 'ttc'])[0].nodes == (
         'human_force', 'master_sim')
+
+
+# -- which CPUs each process runs on (cpu_affinity: auto) ---------------------------------
+@pytest.mark.parametrize('layout, network', [('sides', False), ('per-node', False),
+                                             ('sides', True)])
+@pytest.mark.parametrize('allowed', [{0, 1}, {2, 5, 7, 9}, {1, 3, 4}])
+def test_each_side_gets_a_cpu_of_its_own_and_the_runner_the_rest(
+        layout: str, network: bool, allowed: set[int]) -> None:
+    groups = process_groups(layout, ALL, network_sides=network)
+    placed = cpu_placement(groups, allowed)
+    assert placed is not None
+    children, runner = placed
+    cpus = sorted(allowed)
+    assert set(children) == {g.name for g in groups}
+    for g in groups:  # the robot side (or the network's master side) on the lowest CPU
+        robot = all(n in ROBOT_SIDE for n in g.nodes)
+        assert children[g.name] == {cpus[0] if robot else cpus[1]}, g
+    # the runner: the CPUs no side has, or with two CPUs the controller side's
+    assert runner == (set(cpus[2:]) or {cpus[1]})
+    assert runner <= allowed
+
+
+def test_nothing_is_placed_on_one_cpu_or_in_one_process() -> None:
+    assert cpu_placement(process_groups('sides', ALL), {3}) is None
+    assert cpu_placement(process_groups('single', ALL), {0, 1}) is None
+
+
+def test_the_runner_side_of_the_placement(monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    groups = process_groups('sides', ALL)
+    monkeypatch.setattr('os.sched_getaffinity', lambda pid: {4, 6})
+    run = RunPlacement(SimpleNamespace(timing='realtime', cpu_affinity='auto'), groups)
+    assert run.children == {'robot_side': {4}, 'controller_side': {6}} and run.runner == {6}
+    assert run.env('robot_side', {'A': '1'}) == {'A': '1', 'TELEOP_NDOB_CPUS': '4'}
+    assert run.env('other', {'A': '1'}) == {'A': '1'}
+    assert run.describe() == ('robot_side on CPU 4, controller_side on CPU 6, '
+                              'runner on CPU 6')
+    # the kernel's view of each process decides: one not where it was placed is named
+    monkeypatch.setattr('teleop_ndob_ros.nodes.rt.process_affinity',
+                        lambda pid: {4, 6} if pid == 11 else {6})
+    actual, wrong = run.read_back([('robot_side', 11), ('controller_side', 12)])
+    assert actual == {'robot_side': [4, 6], 'controller_side': [6], 'runner': [6]}
+    assert wrong == ['robot_side: placed on CPU 4, but its threads may run on 4,6']
+    for common in (SimpleNamespace(timing='realtime', cpu_affinity=''),
+                   SimpleNamespace(timing='lockstep', cpu_affinity='auto')):
+        off = RunPlacement(common, groups)
+        assert (off.children, off.runner, off.not_placed) == ({}, None, None)
+        assert off.env('robot_side', {'A': '1'}) == {'A': '1'} and off.take() is None
+    monkeypatch.setattr('os.sched_getaffinity', lambda pid: {2})
+    one = RunPlacement(SimpleNamespace(timing='realtime', cpu_affinity='auto'), groups)
+    assert one.children == {} and one.not_placed is not None and 'CPU 2 only' in one.not_placed
+    single = RunPlacement(SimpleNamespace(timing='realtime', cpu_affinity='auto'), [])
+    assert single.not_placed is None  # layout single: nothing to place, nothing said
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason='needs two CPUs')
+def test_the_runner_takes_its_cpus_and_gives_them_back() -> None:
+    from types import SimpleNamespace
+
+    from teleop_ndob_ros.nodes import rt
+
+    before = os.sched_getaffinity(0)
+    run = RunPlacement(SimpleNamespace(timing='realtime', cpu_affinity='auto'),
+                       process_groups('sides', ALL))
+    assert run.runner is not None
+    try:
+        assert run.take() is None
+        assert rt.process_affinity(os.getpid()) == run.runner
+    finally:
+        run.restore()
+    assert os.sched_getaffinity(0) == before == rt.process_affinity(os.getpid())
 
 
 def test_layout_defaults_and_the_old_flag() -> None:
@@ -203,10 +279,20 @@ def test_realtime_run_reports_its_calibration_and_missed_periods(tmp_path: Path,
     assert cal['layout'] == 'sides' and cal['rate_hz'] == 100.0
     assert cal['hop_us'] > 0 and cal['roundtrips'] > 0
     assert res['realtime']['missed_pct'] is not None
+    # cpu_affinity auto, the default: each side on a CPU of its own, as the kernel has
+    # every thread of each process once the graph was up
+    cpus = sorted(os.sched_getaffinity(0))
+    placed = ({'robot_side': cpus[:1], 'controller_side': cpus[1:2],
+               'runner': cpus[2:] or cpus[1:2]} if len(cpus) >= 2 else {})
+    assert res['cpu_affinity'] == placed
+    assert res['realtime'].get('cpu_affinity', {}) == placed
     with BagReader(bag) as r:
         rec = r.run_record()
         n_state = len(r.joint_states(topics.SLAVE_STATE.name).t_ns)
     assert rec is not None
+    if placed:
+        assert rec['cpu_affinity'] == '; '.join(
+            f'{k}: {",".join(map(str, v))}' for k, v in placed.items())
     assert float(rec['calibration_hop_us']) == pytest.approx(cal['hop_us'], abs=1e-3)
     # the slave's own count of its periods (ticks + skipped) covers at least what it sent
     assert int(rec['periods']) >= n_state - 1 and int(rec['missed_periods']) >= 0

@@ -1,26 +1,36 @@
 """nodes/rt.py: SCHED_FIFO for every thread of a process, or one clear refusal that changes
-nothing; the runner's environment hand-over."""
+nothing; the CPUs of every thread, as the kernel reports them back; the runner's
+environment hand-over of both."""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import pytest
 
 from teleop_ndob_ros.nodes import rt
 
+T = TypeVar('T')
 
-def _policies() -> dict[int, int]:
+
+def _per_thread(read: Callable[[int], T]) -> dict[int, T]:
+    """``read(tid)`` of every thread of this process, straight from ``/proc``."""
     out = {}
     for t in Path('/proc/self/task').iterdir():
         try:
-            out[int(t.name)] = os.sched_getscheduler(int(t.name))
+            out[int(t.name)] = read(int(t.name))
         except ProcessLookupError:
             continue
     return out
+
+
+def _policies() -> dict[int, int]:
+    return _per_thread(os.sched_getscheduler)
 
 
 @pytest.mark.skipif(not hasattr(os, 'sched_setscheduler'), reason='Linux only')
@@ -91,3 +101,62 @@ def test_the_runner_takes_the_nodes_priority(monkeypatch: pytest.MonkeyPatch, ti
     assert rt.take_runner_priority(common) is None
     assert asked == expected
     assert rt.node_priority(common) == (expected[0] if expected else 0)
+
+
+def _thread_cpus() -> dict[int, set[int]]:
+    return _per_thread(os.sched_getaffinity)
+
+
+@pytest.mark.skipif(not hasattr(os, 'sched_setaffinity'), reason='Linux only')
+def test_every_thread_takes_the_cpus_and_the_kernel_reports_them() -> None:
+    before = os.sched_getaffinity(0)
+    one = {min(before)}
+    stop = threading.Event()
+    worker = threading.Thread(target=stop.wait, daemon=True)  # a thread started before
+    worker.start()
+    try:
+        assert rt.set_affinity(one) is None
+        cpus = _thread_cpus()
+        assert len(cpus) >= 2 and all(c == one for c in cpus.values()), cpus
+        assert rt.process_affinity(os.getpid()) == one
+        later: list[set[int]] = []  # a thread started after inherits them
+        t = threading.Thread(target=lambda: later.append(os.sched_getaffinity(0)))
+        t.start()
+        t.join()
+        assert later == [one]
+    finally:
+        assert rt.set_affinity(before) is None
+        stop.set()
+        worker.join()
+    assert all(c == before for c in _thread_cpus().values())  # back, every thread
+    assert rt.process_affinity(os.getpid()) == before
+
+
+def test_a_refused_cpu_set_says_which_and_why(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(tid: int, cpus: object) -> None:
+        raise OSError(22, 'Invalid argument')
+
+    monkeypatch.setattr(os, 'sched_setaffinity', refuse)
+    assert rt.set_affinity({7, 3}) == 'CPUs 3,7: Invalid argument'
+
+
+@pytest.mark.parametrize('value, expected', [('0', {0}), ('2,3', {2, 3}), ('3,2', {2, 3}),
+                                             ('', None), ('x', None), ('1,-1', None),
+                                             (None, None)])
+def test_the_cpus_from_the_runner(monkeypatch: pytest.MonkeyPatch, value: str | None,
+                                  expected: set[int] | None) -> None:
+    if value is None:
+        monkeypatch.delenv(rt.CPU_AFFINITY_ENV, raising=False)
+    else:
+        monkeypatch.setenv(rt.CPU_AFFINITY_ENV, value)
+    assert rt.affinity_from_env() == expected
+    if expected:
+        assert rt.format_cpus(expected) == ','.join(str(c) for c in sorted(expected))
+
+
+def test_cpu_affinity_is_realtime_only() -> None:
+    from types import SimpleNamespace
+
+    assert rt.node_affinity(SimpleNamespace(timing='realtime', cpu_affinity='auto')) == 'auto'
+    assert rt.node_affinity(SimpleNamespace(timing='realtime', cpu_affinity='')) == ''
+    assert rt.node_affinity(SimpleNamespace(timing='lockstep', cpu_affinity='auto')) == ''

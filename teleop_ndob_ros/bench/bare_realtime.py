@@ -31,10 +31,12 @@ import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from types import SimpleNamespace
 from typing import Any
 
 from .. import topics as tp
 from ..core.grid import NS_PER_S as _NS
+from ..params import CommonParams
 from .baselines import MATCH_TIMEOUT_S, _env, _msg_class, _sample
 from .teardown import host_until_stopped, stop_graph
 
@@ -112,8 +114,12 @@ def _relay_node(spec: RtRelay, context: Any, rate_hz: float) -> Any:
 
 def _child(names: Sequence[str], domain_id: int, rate_hz: float) -> int:
     """Child: the relays ``names`` in one process, one EventsExecutor, until SIGTERM."""
+    from ..nodes import rt
     from ..nodes.timing import prepare_realtime_process
 
+    cpus = rt.affinity_from_env()
+    if cpus:  # placed as the rig's processes are (before rclpy starts a thread)
+        rt.set_affinity(cpus)
     return host_until_stopped(
         lambda ctx: [_relay_node(next(r for r in RT_RELAYS if r.name == n), ctx, rate_hz)
                      for n in names],
@@ -127,10 +133,14 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float) -> dict[str, Any]:
+def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float, *,
+                          cpu_affinity: str = CommonParams().cpu_affinity) -> dict[str, Any]:
     """The bare realtime graph in ``layout`` at ``rate_hz`` for ``duration_s``: the keys of
-    :func:`~teleop_ndob_ros.graph.figures.timing_figures` and ``cpu_pct_per_node`` (per
-    process, % of a core, over the stepping: the runner's is the bare recorder's)."""
+    :func:`~teleop_ndob_ros.graph.figures.timing_figures`, ``cpu_pct_per_node`` (per
+    process, % of a core, over the stepping: the runner's is the bare recorder's) and
+    ``cpu_affinity`` (each process's CPUs as the kernel had them, with ``cpu_affinity``
+    ``auto``, the rig's default: its processes placed as a rig run's are,
+    :mod:`teleop_ndob_ros.graph.placement`)."""
     import numpy as np
     import rclpy
     from builtin_interfaces.msg import Time as TimeMsg
@@ -143,14 +153,19 @@ def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float) -> dic
     from ..domains import leased_domain
     from ..graph.figures import timing_figures
     from ..graph.layout import process_groups
+    from ..graph.placement import RunPlacement
     from ..nodes.coordinator import _counting_qos
     from ..nodes.qos import pub_qos
     from ..nodes.timing import prepare_realtime_process
 
     with leased_domain() as did:
         groups = process_groups(layout, [r.name for r in RT_RELAYS])
+        placement = RunPlacement(SimpleNamespace(timing='realtime', cpu_affinity=cpu_affinity),
+                                 groups)
+        placement.take()
         children = [subprocess.Popen([sys.executable, '-m', _MODULE, 'child', str(did),
-                                      ','.join(g.nodes), repr(rate_hz)], env=_env(did),
+                                      ','.join(g.nodes), repr(rate_hz)],
+                                     env=placement.env(g.name, _env(did)),
                                      stdin=subprocess.DEVNULL) for g in groups]
         ctx = Context()
         rclpy.init(context=ctx, domain_id=did)
@@ -181,6 +196,8 @@ def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float) -> dic
                                        f'exited')
                 ex.spin_once(timeout_sec=0.05)
             prepare_realtime_process()
+            placed, _wrong = placement.read_back(
+                (g.name, c.pid) for g, c in zip(groups, children, strict=True))
             start = time.time_ns() + START_LEAD_NS
             start_pub.publish(TimeMsg(sec=start // _NS, nanosec=start % _NS))
             t_go = time.monotonic() + START_LEAD_NS / _NS
@@ -196,12 +213,14 @@ def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float) -> dic
             cpu['runner'] = 100.0 * (time.process_time() - p0) / wall
         finally:
             stop_graph(ex, ctx, (*local, rec), children, signal.SIGTERM)
+            placement.restore()
     states = got[tp.SLAVE_STATE.name]
     t_ns = np.array([t for t, _ in states], dtype=np.int64)
     stamps = np.array([leading_stamp_ns(d) for _, d in states], dtype=np.int64)
     cmd_t = np.array([t for t, _ in got[tp.SLAVE_COMMAND.name]], dtype=np.int64)
     out = timing_figures(t_ns, stamps, cmd_t, period_ns_for(rate_hz))
     out['cpu_pct_per_node'] = cpu
+    out['cpu_affinity'] = placed if placement.children else {}
     out['layout'] = layout
     return out
 

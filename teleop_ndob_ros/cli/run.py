@@ -52,6 +52,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='realtime: SCHED_FIFO priority of the rig processes, as '
                    "ros2_control's thread_priority, e.g. 50 (default: common.rt_priority, 0: "
                    'the normal scheduler; docs/performance.md, "Realtime priority")')
+    p.add_argument('--cpu-affinity', choices=('auto', 'none'), default=None,
+                   help='realtime: auto puts the robot side and the controller side on CPUs '
+                   'of their own, the runner on the rest, within the CPUs the run may use; '
+                   'none leaves it to the system (default: common.cpu_affinity, auto; '
+                   'docs/performance.md, "CPU affinity")')
     p.add_argument('--hosts', choices=('one', 'netns'), default='one',
                    help='netns: the master side and the slave side in two network '
                    'namespaces joined by a veth (root; default layout sides: '

@@ -191,5 +191,7 @@ def add_realtime_figures(result: RunResult, bag: Path, rig: RigParams) -> None:
         if result.metrics is not None:
             result.realtime['tracking_rms_rad'] = result.metrics.get('tracking_rms_rad')
         result.realtime['cpu_pct_per_node'] = dict(result.cpu_pct)
+        if result.cpu_affinity:
+            result.realtime['cpu_affinity'] = dict(result.cpu_affinity)
     except Exception as exc:
         result.realtime = {'error': f'{type(exc).__name__}: {exc}'}

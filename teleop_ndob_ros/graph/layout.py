@@ -26,7 +26,7 @@ EventsExecutor, each node still its own ``rclpy.node.Node``.
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -123,6 +123,32 @@ def process_groups(layout: str, nodes: Sequence[str], *, network_sides: bool = F
     if rest:
         raise LayoutError(f'--layout sides: no side for node(s) {rest}')
     return out
+
+
+def cpu_placement(groups: Sequence[ProcessGroup], allowed: Iterable[int]
+                  ) -> tuple[dict[str, frozenset[int]], frozenset[int]] | None:
+    """``common.cpu_affinity: auto``: the CPUs of each child process and of the runner,
+    within ``allowed`` (the runner's own affinity, so ``taskset -c`` chooses them).
+
+    The robot side's processes (every node of the process in :data:`ROBOT_SIDE`: the robot
+    side of ``sides``, its nodes in ``per-node``, the network's master side) share the
+    lowest allowed CPU, the others (the controller side) the next; the runner takes the rest,
+    or with two CPUs the controller side's. Measured on the 2-core development machine at
+    1 kHz in ``sides``, that placement cut the rig's CPU by a fifth and its missed periods
+    by half, and the runner beside the robot side instead was worse (docs/performance.md,
+    "CPU affinity"). Each wake of a process on the other core costs an interrupt between
+    the cores, which on a VM is a trip through the hypervisor.
+
+    :return: ``({process name: CPUs}, runner's CPUs)``, or None when there is nothing to
+        place: fewer than two CPUs allowed, or no child process (``single``).
+    """
+    cpus = sorted(set(allowed))
+    if len(cpus) < 2 or not groups:
+        return None
+    robot, controller = frozenset(cpus[:1]), frozenset(cpus[1:2])
+    placed = {g.name: robot if all(n in ROBOT_SIDE for n in g.nodes) else controller
+              for g in groups}
+    return placed, frozenset(cpus[2:]) or controller
 
 
 def group_command(group: ProcessGroup, params_file: Path | str, *, security: bool

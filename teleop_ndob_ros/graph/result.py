@@ -71,6 +71,8 @@ class RunResult:
     params_file: str | None = None
     detect_s: float | None = None
     cpu_pct: dict[str, float] = field(default_factory=dict)
+    #: realtime with ``cpu_affinity: auto``: each process's CPUs as the kernel had them
+    cpu_affinity: dict[str, list[int]] = field(default_factory=dict)
     recorder_wait_s: float = 0.0
     #: nodes whose process exited while the run went on (``allow_restart``)
     restarted: list[str] = field(default_factory=list)
@@ -118,7 +120,8 @@ class RunResult:
             'steps': self.steps, 'wall_s': self.wall_s, 'sim_s': self.sim_s,
             'steps_per_s': self.steps_per_s, 'real_time_factor': self.real_time_factor,
             'node_exit_codes': self.node_exit_codes, 'bag': self.bag_path,
-            'cpu_pct_per_node': self.cpu_pct, 'recorder_wait_s': self.recorder_wait_s,
+            'cpu_pct_per_node': self.cpu_pct, 'cpu_affinity': self.cpu_affinity,
+            'recorder_wait_s': self.recorder_wait_s,
             'restarted': self.restarted, 'rejoined': self.rejoined,
         })
         if self.metrics_error:

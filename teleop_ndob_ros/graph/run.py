@@ -36,6 +36,7 @@ from .calibrate import calibrate, missed_text, rate_record
 from .console import LogRelay, Progress
 from .layout import group_command, process_groups
 from .options import RunOptions
+from .placement import RunPlacement
 from .processes import (
     STOPPED,
     NodeProcess,
@@ -135,6 +136,9 @@ class GraphRun:
         self.sigs = Signals()
         self.ex: Any = None
         self.view: Any = None  # nodes.viewer.RunView: the 3-D scene, --view's server
+        #: cpu_affinity auto: each process's CPUs (taken in :meth:`run`)
+        self.placement = RunPlacement(rig.common, process_groups(
+            result.layout, plan.nodes, network_sides=plan.hosts is not None))
 
     # -- the whole run ----------------------------------------------------------------------
     def run(self) -> None:
@@ -145,6 +149,7 @@ class GraphRun:
 
         from ..nodes.security import RUN_ENCLAVE, security_requested
 
+        self._place_cpus()
         self._runner_priority()
         ctx = Context()
         rclpy.init(context=ctx, domain_id=self.result.domain_id,
@@ -165,6 +170,7 @@ class GraphRun:
                 rclpy.try_shutdown(context=ctx)  # type: ignore[attr-defined]
                 if self._rt_priority() > 0:  # a program that called run_graph goes on as it was
                     rt.set_normal()
+                self.placement.restore()
 
     def _go(self, ctx: Any) -> None:
         if not self._start_view(ctx):
@@ -305,7 +311,8 @@ class GraphRun:
                 argv = group_command(group, plan.params_file, security=security_requested())
                 if plan.hosts is not None:  # every node of a group is on one network side
                     argv = plan.hosts.wrap(group.nodes[0], argv)
-                p = NodeProcess(group.name, argv, env, plan.tmp / f'{group.name}.log', group)
+                p = NodeProcess(group.name, argv, self.placement.env(group.name, env),
+                                plan.tmp / f'{group.name}.log', group)
                 self.procs.append(p)
                 result.node_pids.update(dict.fromkeys(group.nodes, p.pid))
         c = self.rig.common
@@ -317,9 +324,19 @@ class GraphRun:
             for n in p.nodes:
                 self.progress.say(f'{n}: pid {p.pid}')
         self.progress.say(f'params file {plan.params_file}')
+        if self.placement.runner is not None or self.placement.not_placed:
+            self.progress.say(self.placement.not_placed or self.placement.describe())
 
     def _rt_priority(self) -> int:
         return rt.node_priority(self.rig.common)
+
+    def _place_cpus(self) -> None:
+        """``cpu_affinity: auto``: the runner's own CPUs (:mod:`.placement`), taken before
+        its context starts a thread."""
+        why = self.placement.take()
+        if why is not None:
+            self.progress.line(f'run: warning: cpu_affinity auto: the runner kept its CPUs '
+                               f'({why})')
 
     def _runner_priority(self) -> None:
         why = rt.take_runner_priority(self.rig.common)
@@ -542,6 +559,13 @@ class GraphRun:
         if self.view is not None:
             self.view.scene.warm_up()
         prepare_realtime_process()
+        if self.placement.children:  # every thread of every process, as the kernel has it
+            actual, wrong = self.placement.read_back((p.name, p.pid) for p in self.procs)
+            self.result.cpu_affinity = actual
+            self.plan.record['cpu_affinity'] = '; '.join(
+                f'{name}: {rt.format_cpus(cpus)}' for name, cpus in actual.items())
+            for line in wrong:
+                self.progress.line(f'run: warning: cpu_affinity auto: {line}')
 
     def _blame_missing(self, missing: list[str]) -> None:
         first = missing[0].split(' ', 1)[0]

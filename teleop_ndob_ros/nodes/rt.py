@@ -1,5 +1,6 @@
 """Realtime scheduling of a rig process: ``SCHED_FIFO`` for every thread, as ros2_control's
-controller manager does for its loop (its ``thread_priority`` parameter).
+controller manager does for its loop (its ``thread_priority`` parameter), and the CPUs it
+runs on (its ``cpu_affinity``).
 
 With ``common.rt_priority`` N > 0 (``run --rt-priority N``; 0, the default, keeps the normal
 scheduler) a realtime run's node processes take ``SCHED_FIFO`` N before rclpy starts a
@@ -20,12 +21,19 @@ Without the permission (``CAP_SYS_NICE``, or an ``rtprio`` limit in
 in one warning and runs on the normal scheduler. The kernel's realtime throttling
 (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) keeps a runaway FIFO thread from
 taking a whole core.
+
+With ``common.cpu_affinity: auto`` (``run --cpu-affinity auto``) the runner places each
+child process on CPUs of its own (:func:`teleop_ndob_ros.graph.layout.cpu_placement`) and
+passes them in :data:`CPU_AFFINITY_ENV`; the child takes them before rclpy starts a thread,
+the runner takes its own, and after the graph is up the runner reads every thread's
+affinity back from the kernel into the run's result and record.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -34,18 +42,27 @@ from typing import Any
 RT_PRIORITY_ENV = 'TELEOP_NDOB_RT_PRIORITY'
 
 
+#: the environment variable the runner gives a child process with ``cpu_affinity: auto``:
+#: its CPUs (``0`` or ``2,3``), taken before rclpy starts a thread, which inherit them
+CPU_AFFINITY_ENV = 'TELEOP_NDOB_CPUS'
+
+
+def thread_ids(pid: int | str = 'self') -> list[int]:
+    """The thread ids of process ``pid`` (``[0]``, this thread, without ``/proc``)."""
+    try:
+        return [int(t.name) for t in Path(f'/proc/{pid}/task').iterdir()]
+    except OSError:  # pragma: no cover - no /proc: this thread only
+        return [0]
+
+
 def set_fifo(priority: int) -> tuple[int, str | None]:
     """Every thread of this process at ``SCHED_FIFO`` ``priority``: ``(threads set, None)``,
     or ``(0, why not)`` when the scheduler refused (nothing is changed then)."""
     if not hasattr(os, 'sched_setscheduler'):  # pragma: no cover - not Linux
         return 0, 'this system has no SCHED_FIFO (os.sched_setscheduler)'
-    try:
-        tids = [int(t.name) for t in Path('/proc/self/task').iterdir()]
-    except OSError:  # pragma: no cover - no /proc: this thread only
-        tids = [0]
     param = os.sched_param(priority)
     done = 0
-    for tid in tids:
+    for tid in thread_ids():
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, param)
         except ProcessLookupError:  # the thread ended meanwhile
@@ -63,13 +80,50 @@ def set_normal() -> None:
     thread the system does not let go stays as it is."""
     if not hasattr(os, 'sched_setscheduler'):  # pragma: no cover - not Linux
         return
-    try:
-        tids = [int(t.name) for t in Path('/proc/self/task').iterdir()]
-    except OSError:  # pragma: no cover - no /proc: this thread only
-        tids = [0]
-    for tid in tids:
+    for tid in thread_ids():
         with contextlib.suppress(OSError):
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+def set_affinity(cpus: Iterable[int]) -> str | None:
+    """Every thread of this process on ``cpus`` (threads started later inherit them):
+    None, or why not (a thread the system refused stays as it was)."""
+    if not hasattr(os, 'sched_setaffinity'):  # pragma: no cover - not Linux
+        return 'this system has no CPU affinity (os.sched_setaffinity)'
+    want = set(cpus)
+    why = None
+    for tid in thread_ids():
+        try:
+            os.sched_setaffinity(tid, want)
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except OSError as exc:
+            why = f'CPUs {format_cpus(want)}: {exc.strerror or exc}'
+    return why
+
+
+def process_affinity(pid: int) -> frozenset[int]:
+    """The CPUs any thread of process ``pid`` may run on, as the kernel has them."""
+    out: set[int] = set()
+    for tid in thread_ids(pid):
+        with contextlib.suppress(OSError):
+            out |= os.sched_getaffinity(tid or pid)
+    return frozenset(out)
+
+
+def format_cpus(cpus: Iterable[int]) -> str:
+    """``0,2,3``: CPUs as :data:`CPU_AFFINITY_ENV` and messages write them."""
+    return ','.join(str(c) for c in sorted(cpus))
+
+
+def affinity_from_env() -> frozenset[int] | None:
+    """:data:`CPU_AFFINITY_ENV` as CPUs (None when unset, empty or not a list of CPUs)."""
+    text = os.environ.get(CPU_AFFINITY_ENV, '')
+    try:
+        cpus = frozenset(int(c) for c in text.split(',')) if text else frozenset()
+    except ValueError:
+        return None
+    return cpus if cpus and min(cpus) >= 0 else None
 
 
 def priority_from_env() -> int:
@@ -87,6 +141,11 @@ def refusal_hint(priority: int, why: str) -> str:
             'scheduler, so periods may be missed under load; allow realtime priority with '
             "an 'rtprio' limit in /etc/security/limits.conf or CAP_SYS_NICE, or set "
             'common.rt_priority: 0 to not ask')
+
+
+def node_affinity(common: Any) -> str:
+    """The run's ``common.cpu_affinity`` in realtime (``auto`` or ''), '' in lockstep."""
+    return str(common.cpu_affinity) if common.timing == 'realtime' else ''
 
 
 def node_priority(common: Any) -> int:

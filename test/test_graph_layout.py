@@ -115,16 +115,19 @@ def test_the_runner_side_of_the_placement(monkeypatch: pytest.MonkeyPatch) -> No
     actual, wrong = run.read_back([('robot_side', 11), ('controller_side', 12)])
     assert actual == {'robot_side': [4, 6], 'controller_side': [6], 'runner': [6]}
     assert wrong == ['robot_side: placed on CPU 4, but its threads may run on 4,6']
+    assert run.record_text(actual) == 'robot_side: 4,6; controller_side: 6; runner: 6'
     for common in (SimpleNamespace(timing='realtime', cpu_affinity=''),
                    SimpleNamespace(timing='lockstep', cpu_affinity='auto')):
         off = RunPlacement(common, groups)
         assert (off.children, off.runner, off.not_placed) == ({}, None, None)
         assert off.env('robot_side', {'A': '1'}) == {'A': '1'} and off.take() is None
+        assert off.describe() is None  # nothing asked, nothing said
     monkeypatch.setattr('os.sched_getaffinity', lambda pid: {2})
     one = RunPlacement(SimpleNamespace(timing='realtime', cpu_affinity='auto'), groups)
     assert one.children == {} and one.not_placed is not None and 'CPU 2 only' in one.not_placed
+    assert one.describe() == one.not_placed
     single = RunPlacement(SimpleNamespace(timing='realtime', cpu_affinity='auto'), [])
-    assert single.not_placed is None  # layout single: nothing to place, nothing said
+    assert single.not_placed is None and single.describe() is None  # layout single
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason='needs two CPUs')

@@ -117,9 +117,7 @@ def _child(names: Sequence[str], domain_id: int, rate_hz: float) -> int:
     from ..nodes import rt
     from ..nodes.timing import prepare_realtime_process
 
-    cpus = rt.affinity_from_env()
-    if cpus:  # placed as the rig's processes are (before rclpy starts a thread)
-        rt.set_affinity(cpus)
+    rt.take_placed_cpus()  # placed as the rig's processes are
     return host_until_stopped(
         lambda ctx: [_relay_node(next(r for r in RT_RELAYS if r.name == n), ctx, rate_hz)
                      for n in names],

@@ -63,10 +63,18 @@ class RunPlacement:
             return env
         return {**env, rt.CPU_AFFINITY_ENV: rt.format_cpus(cpus)}
 
-    def describe(self) -> str:
-        """``robot_side on CPU 0, controller_side on CPU 1, runner on CPU 1``."""
-        parts = [*self.children.items(), *([(RUNNER, self.runner)] if self.runner else [])]
+    def describe(self) -> str | None:
+        """The progress line's: ``robot_side on CPU 0, controller_side on CPU 1, runner on
+        CPU 1``, why nothing was placed, or None when nothing was asked."""
+        if self.runner is None:
+            return self.not_placed
+        parts = [*self.children.items(), (RUNNER, self.runner)]
         return ', '.join(f'{name} on CPU {rt.format_cpus(c)}' for name, c in parts)
+
+    @staticmethod
+    def record_text(actual: dict[str, list[int]]) -> str:
+        """The run record's ``cpu_affinity``: ``robot_side: 0; controller_side: 1; ...``."""
+        return '; '.join(f'{name}: {rt.format_cpus(cpus)}' for name, cpus in actual.items())
 
     def read_back(self, pids: Iterable[tuple[str, int]]) -> tuple[dict[str, list[int]], list[str]]:
         """What the kernel has for every thread of each process ``(name, pid)`` and of the

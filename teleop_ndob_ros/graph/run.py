@@ -324,8 +324,8 @@ class GraphRun:
             for n in p.nodes:
                 self.progress.say(f'{n}: pid {p.pid}')
         self.progress.say(f'params file {plan.params_file}')
-        if self.placement.runner is not None or self.placement.not_placed:
-            self.progress.say(self.placement.not_placed or self.placement.describe())
+        if (placed := self.placement.describe()) is not None:
+            self.progress.say(placed)
 
     def _rt_priority(self) -> int:
         return rt.node_priority(self.rig.common)
@@ -562,8 +562,7 @@ class GraphRun:
         if self.placement.children:  # every thread of every process, as the kernel has it
             actual, wrong = self.placement.read_back((p.name, p.pid) for p in self.procs)
             self.result.cpu_affinity = actual
-            self.plan.record['cpu_affinity'] = '; '.join(
-                f'{name}: {rt.format_cpus(cpus)}' for name, cpus in actual.items())
+            self.plan.record['cpu_affinity'] = self.placement.record_text(actual)
             for line in wrong:
                 self.progress.line(f'run: warning: cpu_affinity auto: {line}')
 

@@ -118,7 +118,7 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
 
     :param name: the process's name in its messages (the node's, or ``host``).
     """
-    from .rt import affinity_from_env, priority_from_env, set_affinity, set_fifo
+    from .rt import priority_from_env, set_fifo, take_placed_cpus
     from .security import security_refusal
 
     refusal = security_refusal()  # SROS2 asked of an install without it (docs/security.md)
@@ -128,9 +128,7 @@ def run_nodes(node_classes: Sequence[type[RigNode]], args: list[str] | None = No
     early = priority_from_env()
     if early:  # a realtime run's process: before rclpy starts a thread (nodes/rt.py)
         set_fifo(early)
-    cpus = affinity_from_env()
-    if cpus:  # cpu_affinity auto: the runner reads back what the kernel has (nodes/rt.py)
-        set_affinity(cpus)
+    take_placed_cpus()  # cpu_affinity auto, likewise before rclpy starts a thread
     with stop_signals() as stop:
         return _run_nodes(node_classes, args, name, stop)
 

@@ -116,6 +116,14 @@ def format_cpus(cpus: Iterable[int]) -> str:
     return ','.join(str(c) for c in sorted(cpus))
 
 
+def take_placed_cpus() -> None:
+    """A child of a placed run: its CPUs from :data:`CPU_AFFINITY_ENV`, before rclpy starts
+    a thread (nothing when unset); the runner reads back what the kernel made of it."""
+    cpus = affinity_from_env()
+    if cpus:
+        set_affinity(cpus)
+
+
 def affinity_from_env() -> frozenset[int] | None:
     """:data:`CPU_AFFINITY_ENV` as CPUs (None when unset, empty or not a list of CPUs)."""
     text = os.environ.get(CPU_AFFINITY_ENV, '')

@@ -3,6 +3,12 @@
 
 A publisher process sends serialized messages on 8 topics (the graph's shapes: JointState
 and Float64MultiArray) at a fixed total rate; the RecorderNode in this process records them.
+The publisher runs with the ``replay`` command's Fast DDS profile (a 10 ms writer heartbeat,
+:func:`teleop_ndob_ros.graph.replay.fast_heartbeat_profile`), as a player of messages: with
+Fast DDS's default 3 s heartbeat, a sample the shared-memory transport dropped is repaired
+only after its writer's history (1000 per topic, 0.15 s at 55k msg/s) has moved on, so a
+subscriber that only counts lost 22-341 messages at 55-72k msg/s, and the figure measured
+the repair timing, not the subscriber; with the profile, none (docs/performance.md).
 For each rate it prints what was published, received, recorded and lost (publication
 sequence gaps), and the rate actually achieved. Not a test: it prints figures.
 
@@ -23,6 +29,13 @@ TOPICS = [f'bench/js{i}' for i in range(4)] + [f'bench/fa{i}' for i in range(4)]
 
 
 def publisher(domain: int, rate: float, seconds: float) -> int:
+    from teleop_ndob_ros.graph.replay import fast_heartbeat_profile
+
+    with fast_heartbeat_profile():
+        return _publish(domain, rate, seconds)
+
+
+def _publish(domain: int, rate: float, seconds: float) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import QoSProfile

@@ -165,3 +165,35 @@ def test_metrics_and_anyreader_read_the_same_bag() -> None:
     assert out['messages'] and out['messages'] > 1000  # every topic of 1,001 samples
     assert out['ratio'] == pytest.approx(out['metrics_cpu_s'] / out['anyreader_cpu_s'])
     assert out['wall_ratio'] == pytest.approx(out['metrics_s'] / out['anyreader_s'])
+
+
+@pytest.mark.parametrize('raw', [None, 30_000.0, 143_802.0, 159_153.5, 400_000.0])
+def test_recorder_ladder_reaches_the_goal_rate_of_the_same_runs_writer(raw: float | None
+                                                                       ) -> None:
+    # The recorder's figure is the highest loss-free rung: a ladder topped below the goal
+    # could never show recorder_vs_raw_mcap >= 0.5, however good the recorder.
+    from teleop_ndob_ros.bench.ratios import RECORDER_GOAL_RATIO, recorder_ladder
+
+    base = (10_000.0, 20_000.0, 40_000.0)
+    ladder = recorder_ladder(base, raw)
+    assert list(ladder) == sorted(set(ladder)) and set(base) <= set(ladder)
+    if raw is None or RECORDER_GOAL_RATIO * raw <= base[-1]:
+        assert ladder == base
+        return
+    top = ladder[-1]
+    assert top / raw >= RECORDER_GOAL_RATIO and top - RECORDER_GOAL_RATIO * raw < 1000.0
+    assert len(ladder) - len(base) in (1, 2) and all(r <= top for r in ladder)
+
+
+def test_recorder_ratio_has_the_bare_subscribers_ceiling_beside_it() -> None:
+    from teleop_ndob_ros.bench.ratios import recorder_vs_raw_mcap
+
+    raw = {'raw_mcap_msgs_per_s': 160_000.0, 'raw_mcap_cpu_us_per_msg': 6.2}
+    out = recorder_vs_raw_mcap({'recorder_msgs_per_s': 40_000.0,
+                                'bare_subscriber_msgs_per_s': 80_000.0}, raw)
+    assert out['ratio'] == 0.25 and out['ceiling_ratio'] == 0.5
+    assert out['raw_mcap_cpu_us_per_msg'] == 6.2
+    # the recorder dropped at every rung: no figure, and no ratio made up from it
+    none = recorder_vs_raw_mcap({'recorder_msgs_per_s': None,
+                                 'bare_subscriber_msgs_per_s': None}, raw)
+    assert none['ratio'] is None and none['ceiling_ratio'] is None

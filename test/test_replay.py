@@ -365,3 +365,28 @@ def test_a_fast_clock_does_not_starve_playback(bag: Path, domain_id: int, ros_co
     planned = (np.array([ns for _, ns, _ in rec]) - rec[0][1]) / 1e9
     np.testing.assert_allclose(arrival - arrival[0], planned, atol=TOL_S)
     assert 'skipped as late (the player was busy)' in err
+
+
+def test_fast_heartbeat_profile_is_named_only_while_open_and_never_over_a_users(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    import xml.etree.ElementTree as ET
+
+    from teleop_ndob_ros.graph.replay import PROFILES_ENV, fast_heartbeat_profile
+
+    monkeypatch.delenv(PROFILES_ENV, raising=False)
+    monkeypatch.delenv('FASTDDS_DEFAULT_PROFILES_FILE', raising=False)
+    with fast_heartbeat_profile() as path:
+        assert path is not None and os.environ[PROFILES_ENV] == path
+        ns = {'d': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+        hb = ET.parse(path).getroot().find('.//d:data_writer/d:times/d:heartbeatPeriod', ns)
+        assert hb is not None
+        period_s = int(hb.findtext('d:sec', '', ns)) + int(hb.findtext('d:nanosec', '', ns)) / 1e9
+        assert period_s == 0.01
+    assert PROFILES_ENV not in os.environ and not Path(path).exists()
+    mine = tmp_path / 'mine.xml'
+    for env in (PROFILES_ENV, 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        monkeypatch.setenv(env, str(mine))
+        with fast_heartbeat_profile() as path:
+            assert path is None and os.environ[env] == str(mine)
+        assert os.environ[env] == str(mine)
+        monkeypatch.delenv(env)

@@ -66,7 +66,7 @@ BENCH_KEYS = ('offline_steps_per_s', 'offline_steps_per_s_cpu', 'offline_naive_s
               'offline_urdf_steps_per_s', 'urdf_kernel_us_per_step', 'urdf_overhead_ratio',
               'urdf', 'observers', 'rclpy_roundtrip_us', 'lockstep_efficiency',
               'max_rate_hz', 'realtime_bare', 'recorder_vs_raw_mcap',
-              'recorder_vs_bare_subscriber', 'metrics_vs_anyreader',
+              'recorder_vs_bare_subscriber', 'recorder_rungs', 'metrics_vs_anyreader',
               'machine', 'settings', 'errors')
 SWEEP_SIZES = (1, 100, 1000)
 REALTIME_RATES_HZ = (500, 1000, 2000)
@@ -510,7 +510,9 @@ def measure_recorder(rates: Sequence[float], seconds: float, timeout_s: float
     """The RecorderNode and a bare subscriber (its take path, no writing) on the same
     publisher, at each rate in turn (scripts/bench_recorder.py, in a subprocess): the
     highest total msg/s each received with no loss, and the median CPU per message of each
-    (us, the whole process: load-independent where msg/s is not)."""
+    (us, the whole process: load-independent where msg/s is not); ``rungs``: per rate asked,
+    ``[recorder, bare subscriber]`` of the rate published, the messages lost and the CPU per
+    message."""
     script = _source_root() / 'scripts' / 'bench_recorder.py'
     if not script.is_file():
         raise FileNotFoundError(f'{script}: recorder benchmark not found')
@@ -535,7 +537,11 @@ def measure_recorder(rates: Sequence[float], seconds: float, timeout_s: float
             'bare_subscriber_cpu_us_per_msg': float(np.median([b['cpu_us_per_msg']
                                                               for b in bare])),
             'publisher_msgs_per_s': float(max(x['publish_rate'] for x in rec + bare)),
-            'lost': {f'{r:g}': [x['lost'], b['lost']] for r, (x, b) in zip(rates, runs)}}
+            'lost': {f'{r:g}': [x['lost'], b['lost']] for r, (x, b) in zip(rates, runs)},
+            'rungs': {f'{r:g}': {'published_msgs_per_s': [x['publish_rate'], b['publish_rate']],
+                                 'lost': [x['lost'], b['lost']],
+                                 'cpu_us_per_msg': [x['cpu_us_per_msg'], b['cpu_us_per_msg']]}
+                      for r, (x, b) in zip(rates, runs)}}
 
 
 # -- the whole bench --------------------------------------------------------------------------
@@ -559,6 +565,9 @@ class BenchSettings:
     #: layouts whose max_rate_hz is searched and whose bare chain is measured
     ratio_layouts: tuple[str, ...] = LOCKSTEP_LAYOUTS
     raw_mcap_messages: int = 100_000
+    #: the recorder ladder also tries the goal rate of ``recorder_vs_raw_mcap`` (and one
+    #: between), from the same run's bare mcap writer (:func:`.ratios.recorder_ladder`)
+    recorder_to_goal: bool = True
     #: the rates of ``realtime_bare`` (Hz)
     bare_rates_hz: tuple[float, ...] = REALTIME_RATES_HZ
 
@@ -570,6 +579,7 @@ QUICK = BenchSettings(offline_s=2.0, naive_s=0.5, sweep_s=0.3, lockstep_s=0.5, r
                       recorder_s=0.5, recorder_rates=(10000,), bag_s=60.0, budget_s=52.0,
                       repeats=1, roundtrip_s=0.3, bare_chain_steps=300, max_rate_s=0.0,
                       ratio_layouts=('single',), raw_mcap_messages=10_000,
+                      recorder_to_goal=False,
                       bare_rates_hz=(1000,))
 
 
@@ -671,23 +681,33 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
             result['max_rate_hz'] = measure_max_rates(st, result.get('rclpy_roundtrip_us'),
                                                       result['lockstep_steps_per_s'], errors,
                                                       deadline)
-    say('recorder')
+    say('bare mcap writer, then the recorder up to the goal rate')
+    from .ratios import (
+        measure_raw_mcap,
+        recorder_ladder,
+        recorder_vs_bare_subscriber,
+        recorder_vs_raw_mcap,
+    )
+    raw: dict[str, float] = {}
+    with _part('raw_mcap', errors):
+        raw = measure_raw_mcap(st.raw_mcap_messages)
+    rates = recorder_ladder(st.recorder_rates, raw.get('raw_mcap_msgs_per_s')
+                            if st.recorder_to_goal else None)
+    rec: dict[str, Any] | None = None
     with _part('recorder_msgs_per_s', errors):
         left = deadline - time.monotonic()
         if left < 4.0:
             raise TimeoutError('skipped, out of time budget')
-        rec = measure_recorder(st.recorder_rates, st.recorder_s,
-                               timeout_s=min(left + 6.0, 600.0))
+        rec = measure_recorder(rates, st.recorder_s, timeout_s=min(left + 6.0, 600.0))
         result['recorder_msgs_per_s'] = rec['recorder_msgs_per_s']
+        result['recorder_rungs'] = rec['rungs']
         if rec['recorder_msgs_per_s'] is None:
             errors.append(f'recorder_msgs_per_s: the recorder dropped messages at every rate '
-                          f'tried {list(st.recorder_rates)} (lost, recorder and bare '
+                          f'tried {list(rates)} (lost, recorder and bare '
                           f'subscriber: {rec["lost"]})')
     with _part('recorder_vs_raw_mcap', errors):
-        from .ratios import recorder_vs_bare_subscriber, recorder_vs_raw_mcap
-
-        result['recorder_vs_raw_mcap'] = raw = recorder_vs_raw_mcap(rec, st.raw_mcap_messages)
-        result['recorder_vs_bare_subscriber'] = recorder_vs_bare_subscriber(rec, raw)
+        result['recorder_vs_raw_mcap'] = recorder_vs_raw_mcap(rec, raw)
+        result['recorder_vs_bare_subscriber'] = recorder_vs_bare_subscriber(rec or {}, raw)
     result['bench_elapsed_s'] = time.monotonic() - t_start
     return result
 

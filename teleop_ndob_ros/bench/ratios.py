@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -76,17 +76,50 @@ def max_rate(layout: str, run: Callable[[str, float], dict[str, Any]],
             'complete': lo + 1 >= hi}
 
 
-def recorder_vs_raw_mcap(rec: dict[str, Any] | None, n: int) -> dict[str, float | None]:
-    """The recorder's loss-free msg/s beside the bare mcap writer's on the same messages
-    (and the writer's CPU per message)."""
+#: the issue's goal for ``recorder_vs_raw_mcap``: the recorder ladder always tries this
+#: share of the same run's bare mcap writer
+RECORDER_GOAL_RATIO = 0.5
+
+
+def measure_raw_mcap(n: int) -> dict[str, float]:
+    """The bare mcap writer on ``n`` of the recorder benchmark's messages: msg/s and CPU us
+    per message."""
     with tempfile.TemporaryDirectory() as tmp:
         raw, raw_cpu_us = bag_baselines.measure_raw_mcap(n, Path(tmp))
+    return {'raw_mcap_msgs_per_s': raw, 'raw_mcap_cpu_us_per_msg': raw_cpu_us}
+
+
+def recorder_ladder(rates: Sequence[float], raw_msgs_per_s: float | None) -> tuple[float, ...]:
+    """The recorder benchmark's rates: ``rates``, and, above the highest of them, the rate at
+    which ``recorder_vs_raw_mcap`` would reach :data:`RECORDER_GOAL_RATIO` of the same run's
+    bare mcap writer (rounded up to 1000 msg/s) and the geometric mean of the two, so that
+    the figure is never capped by the ladder below the goal."""
+    base = sorted(set(rates))
+    if raw_msgs_per_s is None or not math.isfinite(raw_msgs_per_s) or not base:
+        return tuple(base)
+    goal = math.ceil(RECORDER_GOAL_RATIO * raw_msgs_per_s / 1000.0) * 1000.0
+    top = base[-1]
+    if goal <= top:
+        return tuple(base)
+    mid = round(math.sqrt(top * goal) / 1000.0) * 1000.0
+    return tuple(sorted({*base, *((mid,) if top < mid < goal else ()), goal}))
+
+
+def recorder_vs_raw_mcap(rec: dict[str, Any] | None, raw: dict[str, float]
+                         ) -> dict[str, float | None]:
+    """The recorder's loss-free msg/s beside the bare mcap writer's on the same messages
+    (and the writer's CPU per message); ``ceiling_ratio``: a bare rclpy subscriber's (the
+    recorder's take path, no writing) loss-free msg/s on the same publisher over the same
+    writer's, the highest ratio the ladder could show for any rclpy recorder in this run."""
     fig = (rec or {}).get('recorder_msgs_per_s')
-    return {'recorder_msgs_per_s': fig, 'raw_mcap_msgs_per_s': raw,
-            'raw_mcap_cpu_us_per_msg': raw_cpu_us, 'ratio': ratio(fig, raw)}
+    bare = (rec or {}).get('bare_subscriber_msgs_per_s')
+    raw_rate = raw.get('raw_mcap_msgs_per_s')
+    return {'recorder_msgs_per_s': fig, **raw, 'ratio': ratio(fig, raw_rate),
+            'bare_subscriber_msgs_per_s': bare, 'ceiling_ratio': ratio(bare, raw_rate),
+            'goal_ratio': RECORDER_GOAL_RATIO}
 
 
-def recorder_vs_bare_subscriber(rec: dict[str, Any], raw: dict[str, float | None]
+def recorder_vs_bare_subscriber(rec: dict[str, Any], raw: Mapping[str, float | None]
                                 ) -> dict[str, float | None]:
     """The recorder beside a bare rclpy subscriber on the same publisher: loss-free msg/s
     and their ratio; CPU us per message, ``cpu_ratio`` = bare / recorder (1: the recorder

@@ -79,9 +79,17 @@ def markdown(result: dict[str, Any]) -> str:
                                for k in ('missed_pct', 'latency_p99_us', 'cpu_cores'))
                      + f" ({_fmt(fig.get('cpu_ratio'), '.2f')})"))
     rv = r.get('recorder_vs_raw_mcap') or {}
-    rows.append(('recorder, msg/s without loss (bare mcap writer; ratio)',
+    rows.append(('recorder, msg/s without loss (bare mcap writer; ratio; a bare subscriber '
+                 'over the writer: the ceiling; the goal)',
                  f"{_fmt(r['recorder_msgs_per_s'])} ({_fmt(rv.get('raw_mcap_msgs_per_s'))}; "
-                 f"{_fmt(rv.get('ratio'), '.2f')})"))
+                 f"{_fmt(rv.get('ratio'), '.2f')}; {_fmt(rv.get('ceiling_ratio'), '.2f')}; "
+                 f"{_fmt(rv.get('goal_ratio'), '.2f')})"))
+    rungs = (r.get('recorder_rungs') or {})
+    if rungs:
+        rows.append(('recorder ladder: msg/s asked, messages lost by the recorder / the bare '
+                     'subscriber',
+                     ', '.join(f"{k}: {_fmt(v['lost'][0])} / {_fmt(v['lost'][1])}"
+                               for k, v in rungs.items())))
     rb = r.get('recorder_vs_bare_subscriber') or {}
     rows.append(('recorder, msg/s without loss (bare rclpy subscriber, same publisher; ratio)',
                  f"{_fmt(r['recorder_msgs_per_s'])} "

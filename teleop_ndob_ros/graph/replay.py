@@ -9,11 +9,12 @@ played, then the acknowledgement report on stderr.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 from ..nodes.playback import ReplayError, ReplayOptions
@@ -38,18 +39,27 @@ FASTDDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 PROFILES_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 
 
-def _fast_heartbeat_profile() -> str | None:
-    """Write :data:`FASTDDS_PROFILE_XML` to a temporary file and name it in
-    :data:`PROFILES_ENV`, unless the user set a profile; returns the file to delete."""
+@contextlib.contextmanager
+def fast_heartbeat_profile() -> Iterator[str | None]:
+    """While open, :data:`PROFILES_ENV` names a temporary file holding
+    :data:`FASTDDS_PROFILE_XML`, for the participants this process creates meanwhile (and
+    the children it starts); yields the file, or None when the user set a profile file, which
+    is then left alone. Used by the ``replay`` command and by the recorder benchmark's
+    publisher (scripts/bench_recorder.py), which plays messages as a player does."""
     if os.environ.get(PROFILES_ENV) or os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'):
-        return None
+        yield None
+        return
     import tempfile
 
     fd, path = tempfile.mkstemp(prefix='teleop-replay-', suffix='.xml')
     with os.fdopen(fd, 'w') as f:
         f.write(FASTDDS_PROFILE_XML)
     os.environ[PROFILES_ENV] = path
-    return path
+    try:
+        yield path
+    finally:
+        os.environ.pop(PROFILES_ENV, None)
+        os.unlink(path)
 
 
 def options_from_args(args: argparse.Namespace) -> ReplayOptions:
@@ -72,14 +82,18 @@ def _watch_stdin(player: ReplayNode) -> None:
 
 def run_replay_cli(args: argparse.Namespace) -> int:
     """``teleop-ndob replay``: play, spin until done (or forever with ``--loop``)."""
+    options = options_from_args(args)
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise ReplayError(f'--domain-id {args.domain_id}: expected 0..232')
+    with fast_heartbeat_profile():
+        return _play(args, options)
+
+
+def _play(args: argparse.Namespace, options: ReplayOptions) -> int:
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    options = options_from_args(args)
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        raise ReplayError(f'--domain-id {args.domain_id}: expected 0..232')
-    profile = _fast_heartbeat_profile()
     ctx = Context()
     init_kw: dict[str, Any] = {'context': ctx}
     if args.domain_id is not None:
@@ -126,9 +140,6 @@ def run_replay_cli(args: argparse.Namespace) -> int:
             player.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown(context=ctx)  # type: ignore[attr-defined]
-        if profile is not None:
-            os.environ.pop(PROFILES_ENV, None)
-            os.unlink(profile)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -172,7 +172,11 @@ def test_recorder_ladder_reaches_the_goal_rate_of_the_same_runs_writer(raw: floa
                                                                        ) -> None:
     # The recorder's figure is the highest loss-free rung: a ladder topped below the goal
     # could never show recorder_vs_raw_mcap >= 0.5, however good the recorder.
-    from teleop_ndob_ros.bench.ratios import RECORDER_GOAL_RATIO, recorder_ladder
+    from teleop_ndob_ros.bench.ratios import (
+        RECORDER_ABOVE_GOAL,
+        RECORDER_GOAL_RATIO,
+        recorder_ladder,
+    )
 
     base = (10_000.0, 20_000.0, 40_000.0)
     ladder = recorder_ladder(base, raw)
@@ -180,9 +184,11 @@ def test_recorder_ladder_reaches_the_goal_rate_of_the_same_runs_writer(raw: floa
     if raw is None or RECORDER_GOAL_RATIO * raw <= base[-1]:
         assert ladder == base
         return
-    top = ladder[-1]
-    assert top / raw >= RECORDER_GOAL_RATIO and top - RECORDER_GOAL_RATIO * raw < 1000.0
-    assert len(ladder) - len(base) in (1, 2) and all(r <= top for r in ladder)
+    goal = min(r for r in ladder if r / raw >= RECORDER_GOAL_RATIO)
+    assert goal - RECORDER_GOAL_RATIO * raw < 1000.0
+    # one rung above the goal: the rate achieved falls a little short of the rate asked
+    assert ladder[-1] >= RECORDER_ABOVE_GOAL * goal > goal
+    assert len(ladder) - len(base) in (2, 3)
 
 
 def test_recorder_ratio_has_the_bare_subscribers_ceiling_beside_it() -> None:

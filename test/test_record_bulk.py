@@ -9,6 +9,7 @@ hand are the ones mcap's own ``Message.write`` builds."""
 from __future__ import annotations
 
 import io
+import itertools
 import types
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ from rosbags.highlevel import AnyReader
 from teleop_ndob_ros import cli
 from teleop_ndob_ros.analysis import record
 from teleop_ndob_ros.analysis.record import record_result
-from teleop_ndob_ros.bag import BagWriteError, BagWriter
+from teleop_ndob_ros.bag import BagReader, BagWriteError, BagWriter
 from teleop_ndob_ros.bag import bulk as bulk_mod
 from teleop_ndob_ros.bag import writer as writer_mod
 from teleop_ndob_ros.bag.bulk import MESSAGE_HEADER, sampled_block
@@ -389,3 +390,57 @@ def test_pending_block_builds_what_mcap_message_write_builds() -> None:
     assert block.log_time.tolist() == [5, 5, 2**63 - 1]
     assert block.publish_time.tolist() == [6, 9, 0]
     assert block.sequence.tolist() == [0, 2**32 - 1, 7]
+
+
+@pytest.mark.parametrize('chunk_size', [64, 997, 4096, 1 << 20])
+def test_write_many_is_write_one_at_a_time_byte_for_byte(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, chunk_size: int) -> None:
+    """The recorder's path, :meth:`BagWriter.write_many` over batches of 1-600 messages,
+    against :meth:`BagWriter.write` of each in turn and against mcap's ``add_message``: the
+    same file (size closes; the wall-clock close is checked once a batch, below)."""
+    rng = np.random.default_rng(12)
+    n = 4000
+    data = [rng.integers(0, 256, int(k), dtype=np.uint8).tobytes()
+            for k in rng.integers(0, 300, n)]
+    chan = rng.integers(0, 3, n)
+    log = rng.integers(0, 10**9, n)
+    cuts = np.cumsum(rng.integers(1, 600, n))
+    bounds = [0, *[int(c) for c in cuts if c < n], n]
+
+    def bag(name: str, many: bool) -> bytes:
+        with BagWriter(tmp_path / name / 'bag', chunk_size=chunk_size,
+                       chunk_interval_s=1e9) as w:
+            ids = [w.add_topic(f'/t{i}', 'std_msgs/msg/Float64MultiArray') for i in range(3)]
+            items = [(ids[int(chan[k])], data[k], int(log[k]), int(log[k]) + 7,
+                      2**32 - 5 + k) for k in range(n)]
+            if many:
+                for a, b in itertools.pairwise(bounds):
+                    w.write_many(items[a:b])
+            else:
+                for cid, d, lt, pt, seq in items:
+                    w.write(cid, d, lt, pt, sequence=seq)
+        return _mcap(tmp_path / name / 'bag').read_bytes()
+
+    many = bag('many', True)
+    assert many == bag('one', False)
+    monkeypatch.setattr(writer_mod, 'chunk_internals', lambda _w: None)
+    assert many == bag('mcap', False)
+
+
+def test_write_many_closes_a_due_chunk_and_names_a_bad_message(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = {'t': 0.0}
+    monkeypatch.setattr(writer_mod, 'time', types.SimpleNamespace(monotonic=lambda: clock['t']))
+    with BagWriter(tmp_path / 'bag', chunk_interval_s=1.0) as w:
+        cid = w.add_topic('/a', 'std_msgs/msg/Float64MultiArray')
+        w.write_many([(cid, b'\x00\x01\x00\x00', 5, 5, 1)])
+        assert len(w._pending) == 1
+        clock['t'] = 1.5  # the open chunk is older than chunk_interval_s
+        w.write_many([(cid, b'\x00\x01\x00\x00', 6, 6, 2)])
+        assert not w._pending
+        with pytest.raises(BagWriteError, match=r'unknown channel id 99'):
+            w.write_many([(cid, b'\x00\x01\x00\x00', 7, 7, 3), (99, b'', 8, 8, 4)])
+        with pytest.raises(BagWriteError, match=r'negative timestamp \(log -1 ns.* on /a'):
+            w.write_many([(cid, b'', -1, 0, 5)])
+    with BagReader(tmp_path / 'bag') as r:
+        assert r.message_count == 3  # the good message before the unknown channel

@@ -45,7 +45,7 @@ import os
 import shutil
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -364,13 +364,8 @@ class BagWriter:
         """
         cid = topic if isinstance(topic, int) else self.channel_id(topic)
         with self._lock:
-            if cid not in self._counts:
-                msg = f'bag {self.path}: unknown channel id {cid}'
-                raise BagWriteError(msg)
-            if log_time_ns < 0 or publish_time_ns < 0:
-                msg = (f'bag {self.path}: negative timestamp (log {log_time_ns} ns, publish '
-                       f'{publish_time_ns} ns) on {self._topics[cid].name}')
-                raise BagWriteError(msg)
+            if cid not in self._counts or log_time_ns < 0 or publish_time_ns < 0:
+                raise self._bad_message(cid, log_time_ns, publish_time_ns)
             self._check_open()
             pending = self._pending
             if pending and log_time_ns < pending[-1][0]:
@@ -385,6 +380,50 @@ class BagWriter:
                 self._max_ns = log_time_ns
             if self._pending_bytes >= self._chunk_size or (
                     time.monotonic() - self._chunk_opened >= self._chunk_interval_s):
+                self._close_chunk()
+
+    def _bad_message(self, cid: int, log_time_ns: int, publish_time_ns: int) -> BagWriteError:
+        if cid not in self._counts:
+            return BagWriteError(f'bag {self.path}: unknown channel id {cid}')
+        return BagWriteError(f'bag {self.path}: negative timestamp (log {log_time_ns} ns, '
+                             f'publish {publish_time_ns} ns) on {self._topics[cid].name}')
+
+    def write_many(self, items: Iterable[tuple[int, bytes, int, int, int]]) -> None:
+        """Write serialized messages ``(channel id, CDR bytes, log ns, publish ns,
+        sequence)``: the file holds what :meth:`write` of each in turn would give it (a
+        chunk closes after the message that fills it), under one lock, and the wall-clock
+        close of ``chunk_interval_s`` is checked once, after the last. The recorder's write
+        thread writes each batch it takes this way.
+
+        :raises BagWriteError: on an unknown channel id or a negative timestamp (the
+            messages before it are written), or a failed write (e.g. disk full).
+        """
+        with self._lock:
+            self._check_open()
+            counts = self._counts
+            pending = self._pending
+            size = self._chunk_size
+            lo, hi = self._min_ns, self._max_ns
+            try:
+                for cid, data, log, pub, seq in items:
+                    if cid not in counts or log < 0 or pub < 0:
+                        raise self._bad_message(cid, log, pub)
+                    if pending and log < pending[-1][0]:
+                        self._pending_sorted = False
+                    pending.append((log, len(pending), cid, data, pub, seq & 0xFFFFFFFF))
+                    counts[cid] += 1
+                    if lo is None or log < lo:
+                        lo = log
+                    if hi is None or log > hi:
+                        hi = log
+                    self._pending_bytes += len(data)
+                    if self._pending_bytes >= size:
+                        self._min_ns, self._max_ns = lo, hi
+                        self._close_chunk()
+                        pending = self._pending
+            finally:
+                self._min_ns, self._max_ns = lo, hi
+            if time.monotonic() - self._chunk_opened >= self._chunk_interval_s:
                 self._close_chunk()
 
     def write_records(self, block: RecordBlock) -> None:

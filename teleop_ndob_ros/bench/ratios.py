@@ -79,6 +79,8 @@ def max_rate(layout: str, run: Callable[[str, float], dict[str, Any]],
 #: the issue's goal for ``recorder_vs_raw_mcap``: the recorder ladder always tries this
 #: share of the same run's bare mcap writer
 RECORDER_GOAL_RATIO = 0.5
+#: ... and this multiple of the goal rate (:func:`recorder_ladder`)
+RECORDER_ABOVE_GOAL = 1.1
 
 
 def measure_raw_mcap(n: int) -> dict[str, float]:
@@ -92,8 +94,11 @@ def measure_raw_mcap(n: int) -> dict[str, float]:
 def recorder_ladder(rates: Sequence[float], raw_msgs_per_s: float | None) -> tuple[float, ...]:
     """The recorder benchmark's rates: ``rates``, and, above the highest of them, the rate at
     which ``recorder_vs_raw_mcap`` would reach :data:`RECORDER_GOAL_RATIO` of the same run's
-    bare mcap writer (rounded up to 1000 msg/s) and the geometric mean of the two, so that
-    the figure is never capped by the ladder below the goal."""
+    bare mcap writer (rounded up to 1000 msg/s), the geometric mean of the two, and
+    :data:`RECORDER_ABOVE_GOAL` times the goal: the figure is the rate a loss-free rung
+    achieved, which on a busy machine falls a little short of the rate asked (measured:
+    68,103 msg/s at 69,000 asked, the publisher sharing two cores with the recorder), so the
+    ladder is never capped below the goal."""
     base = sorted(set(rates))
     if raw_msgs_per_s is None or not math.isfinite(raw_msgs_per_s) or not base:
         return tuple(base)
@@ -102,7 +107,8 @@ def recorder_ladder(rates: Sequence[float], raw_msgs_per_s: float | None) -> tup
     if goal <= top:
         return tuple(base)
     mid = round(math.sqrt(top * goal) / 1000.0) * 1000.0
-    return tuple(sorted({*base, *((mid,) if top < mid < goal else ()), goal}))
+    above = math.ceil(RECORDER_ABOVE_GOAL * goal / 1000.0) * 1000.0
+    return tuple(sorted({*base, *((mid,) if top < mid < goal else ()), goal, above}))
 
 
 def recorder_vs_raw_mcap(rec: dict[str, Any] | None, raw: dict[str, float]

@@ -15,6 +15,7 @@
     t_from_s: 10.0
     rt_priority: 0               # realtime: SCHED_FIFO priority of the rig processes, e.g. 50 (0: normal scheduler)
     cpu_affinity: auto           # realtime: each side on a CPU of its own, the runner on the rest ('': the system's placement)
+    lockstep_sched: normal       # lockstep: batch runs the rig on SCHED_BATCH: faster on an idle machine, much slower beside CPU-bound work
 
 human_force:
   ros__parameters:

@@ -147,6 +147,11 @@ class CommonParams:
                            "(with two CPUs, the controller side's), within the CPUs the run may "
                            "use (taskset -c chooses them); '': the system's placement "
                            '(nodes/rt.py)', choices=('', 'auto'))
+    lockstep_sched: str = _f('normal', "lockstep: 'batch' runs every rig process on "
+                             'SCHED_BATCH (no privilege needed): on an otherwise idle machine '
+                             '1.1-1.5x faster, beside CPU-bound work 2.6-3.3x slower; '
+                             "'normal': the normal scheduler (nodes/rt.py)",
+                             choices=('normal', 'batch'))
 
 
 def _core_field(dc: type, name: str) -> Any:

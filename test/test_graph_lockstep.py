@@ -15,7 +15,7 @@ from _standin_driver import standin_driver
 
 from teleop_ndob_ros import topics
 from teleop_ndob_ros.analysis.run_metrics import analyse_run
-from teleop_ndob_ros.bag import BagReader
+from teleop_ndob_ros.bag import BagReader, read_run_record
 from teleop_ndob_ros.config import load_rig
 from teleop_ndob_ros.core.simulation import SimResult, simulate_discrete
 from teleop_ndob_ros.domains import leased_domain
@@ -76,14 +76,22 @@ def test_multi_process_lockstep_equals_offline(multi_process_run: tuple[RunResul
     assert all(rc == 0 for rc in res.node_exit_codes.values()), res.node_exit_codes
     _check_against_offline(bag, offline)
     assert res.metrics is not None and res.metrics['samples'] > 0
+    # the rig stepped on the normal scheduler, the default (nodes/rt.py); the record says so
+    assert res.lockstep_sched == 'normal'
+    assert (read_run_record(bag) or {}).get('lockstep_sched') == 'normal'
 
 
 def test_two_lockstep_runs_record_identical_data(multi_process_run: tuple[RunResult, Path],
                                                  tmp_path: Path, domain_id: int) -> None:
+    # ... the second on SCHED_BATCH: how the processes are scheduled changes how fast a
+    # lockstep run goes, never what it records
     _, first = multi_process_run
     second = tmp_path / 'again'
-    res = run_graph(_rig(), domain_id=domain_id, record_dir=second, quiet=True)
+    res = run_graph(_rig(lockstep_sched='batch'), domain_id=domain_id, record_dir=second,
+                    quiet=True)
     assert res.ok, res.error
+    assert res.lockstep_sched == 'batch'
+    assert (read_run_record(second) or {}).get('lockstep_sched') == 'batch'
     a, b = _payloads(first), _payloads(second)
     assert sorted(a) == sorted(b)
     for topic in a:

@@ -160,3 +160,46 @@ def test_cpu_affinity_is_realtime_only() -> None:
     assert rt.node_affinity(SimpleNamespace(timing='realtime', cpu_affinity='auto')) == 'auto'
     assert rt.node_affinity(SimpleNamespace(timing='realtime', cpu_affinity='')) == ''
     assert rt.node_affinity(SimpleNamespace(timing='lockstep', cpu_affinity='auto')) == ''
+
+
+@pytest.mark.skipif(not hasattr(os, 'SCHED_BATCH'), reason='Linux only')
+def test_lockstep_batch_reaches_every_thread_and_child_and_is_given_back() -> None:
+    import subprocess
+    import sys
+
+    stop = threading.Event()
+    before = threading.Thread(target=stop.wait, daemon=True)  # started before: moved too
+    before.start()
+    assert set(_policies().values()) == {os.SCHED_OTHER}
+    try:
+        with rt.batch_scheduling('batch') as did:
+            assert did == 'batch'
+            inside = threading.Thread(target=stop.wait, daemon=True)  # inherits it
+            inside.start()
+            assert set(_policies().values()) == {os.SCHED_BATCH}
+            # a process started meanwhile, as the runner starts the nodes: the kernel's
+            # view of the child's own thread
+            code = 'import os; print(os.sched_getscheduler(0))'
+            child = subprocess.run([sys.executable, '-c', code], capture_output=True,
+                                   text=True, check=True)
+            assert int(child.stdout) == os.SCHED_BATCH
+        assert set(_policies().values()) == {os.SCHED_OTHER}
+        with rt.batch_scheduling('normal') as did:  # asked for the normal scheduler
+            assert did == 'normal' and set(_policies().values()) == {os.SCHED_OTHER}
+    finally:
+        stop.set()
+
+
+@pytest.mark.skipif(not hasattr(os, 'SCHED_BATCH'), reason='Linux only')
+def test_lockstep_batch_leaves_a_users_realtime_thread_alone() -> None:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except OSError:
+        pytest.skip('SCHED_FIFO not permitted here')
+    try:
+        with rt.batch_scheduling('batch') as did:
+            assert 'not SCHED_OTHER' in did
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

@@ -252,9 +252,12 @@ def _relay_main(names: Sequence[str], domain_id: int) -> int:
         domain_id)
 
 
-def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False) -> float:
+def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False,
+                       sched: str = 'normal') -> float:
     """Steps/s of the bare chain in ``layout`` (:mod:`teleop_ndob_ros.graph.layout`): the
-    coordinator's /clock -> ... -> command -> next /clock, ``steps`` times.
+    coordinator's /clock -> ... -> command -> next /clock, ``steps`` times, every process on
+    the scheduling ``sched`` (``common.lockstep_sched``, whose default the rig's runs in the
+    bench have: :func:`teleop_ndob_ros.nodes.rt.batch_scheduling`).
 
     :param recorder: also a bare recorder beside the coordinator, as the rig's recorder is
         in the runner: a subscription to /clock and every relay's output with the
@@ -269,9 +272,10 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False) -> fl
     from ..domains import leased_domain
     from ..graph.layout import process_groups
     from ..nodes.qos import pub_qos
+    from ..nodes.rt import batch_scheduling
 
     names = [r.name for r in RELAYS]
-    with leased_domain() as did:
+    with batch_scheduling(sched), leased_domain() as did:
         groups = process_groups(layout, names)
         children = [subprocess.Popen([sys.executable, '-m', __name__, 'relay', str(did),
                                       ','.join(g.nodes)], env=_env(did),

@@ -171,6 +171,8 @@ def rig_from_args(args: argparse.Namespace) -> RigParams:
         common['timing'] = args.timing
     if getattr(args, 'rt_priority', None) is not None:
         common['rt_priority'] = args.rt_priority
+    if getattr(args, 'lockstep_sched', None) is not None:
+        common['lockstep_sched'] = args.lockstep_sched
     if getattr(args, 'cpu_affinity', None) is not None:
         common['cpu_affinity'] = '' if args.cpu_affinity == 'none' else args.cpu_affinity
     overrides: dict[str, dict[str, Any]] = {'common': common}

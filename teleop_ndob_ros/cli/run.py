@@ -57,6 +57,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    'of their own, the runner on the rest, within the CPUs the run may use; '
                    'none leaves it to the system (default: common.cpu_affinity, auto; '
                    'docs/performance.md, "CPU affinity")')
+    p.add_argument('--lockstep-sched', choices=('batch', 'normal'), default=None,
+                   help='lockstep: batch runs every rig process on SCHED_BATCH, 1.1-1.5x '
+                   'faster on an otherwise idle machine, 2.6-3.3x slower beside CPU-bound '
+                   'work; normal: the normal scheduler (default: common.lockstep_sched, '
+                   'normal; docs/performance.md, "Lockstep scheduling")')
     p.add_argument('--hosts', choices=('one', 'netns'), default='one',
                    help='netns: the master side and the slave side in two network '
                    'namespaces joined by a veth (root; default layout sides: '

@@ -73,6 +73,9 @@ class RunResult:
     cpu_pct: dict[str, float] = field(default_factory=dict)
     #: realtime with ``cpu_affinity: auto``: each process's CPUs as the kernel had them
     cpu_affinity: dict[str, list[int]] = field(default_factory=dict)
+    #: lockstep: the coordinator thread's scheduling while stepping (``batch``, ``normal``,
+    #: or why it stayed as it was; ``common.lockstep_sched``); '' in realtime
+    lockstep_sched: str = ''
     recorder_wait_s: float = 0.0
     #: nodes whose process exited while the run went on (``allow_restart``)
     restarted: list[str] = field(default_factory=list)
@@ -121,6 +124,7 @@ class RunResult:
             'steps_per_s': self.steps_per_s, 'real_time_factor': self.real_time_factor,
             'node_exit_codes': self.node_exit_codes, 'bag': self.bag_path,
             'cpu_pct_per_node': self.cpu_pct, 'cpu_affinity': self.cpu_affinity,
+            'lockstep_sched': self.lockstep_sched,
             'recorder_wait_s': self.recorder_wait_s,
             'restarted': self.restarted, 'rejoined': self.rejoined,
         })

@@ -142,7 +142,19 @@ class GraphRun:
 
     # -- the whole run ----------------------------------------------------------------------
     def run(self) -> None:
-        """Start, wait for the graph, step, stop; the outcome goes into ``result``."""
+        """Start, wait for the graph, step, stop; the outcome goes into ``result``. In
+        lockstep the whole rig (this thread, so every thread and process it starts) runs on
+        ``common.lockstep_sched`` (:func:`~teleop_ndob_ros.nodes.rt.batch_scheduling`)."""
+        with rt.batch_scheduling(self.rig.common.lockstep_sched if self.lockstep
+                                 else 'normal') as sched:
+            if self.lockstep:
+                self.result.lockstep_sched = self.plan.record['lockstep_sched'] = sched
+                if sched not in ('batch', 'normal'):
+                    self.progress.line(f'run: warning: lockstep_sched batch: {sched}; the rig '
+                                       'steps on the normal scheduler')
+            self._run()
+
+    def _run(self) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.signals import SignalHandlerOptions

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -83,6 +83,60 @@ def set_normal() -> None:
     for tid in thread_ids():
         with contextlib.suppress(OSError):
             os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+@contextlib.contextmanager
+def batch_scheduling(policy: str) -> Iterator[str]:
+    """While open, every thread of this process on ``SCHED_BATCH`` when ``policy`` is
+    ``'batch'`` (``common.lockstep_sched``), and so every thread and process started
+    meanwhile (they inherit it: rclpy's and the middleware's threads, the node processes);
+    back on ``SCHED_OTHER`` after. Yields what it did: ``'batch'``, ``'normal'`` (asked
+    for), or why nothing changed. A thread on another policy (a user's ``chrt -f``) is left
+    alone.
+
+    Why: a lockstep step is a chain of wakes, each message waking the processes that read
+    it, and on the normal scheduler a woken reader preempts the publisher before it has
+    reached the next reader: one ``/clock`` publish took 280-370 us of wall time for
+    87-121 us of CPU in ``per-node`` (6 readers). The kernel does not preempt on behalf of a
+    ``SCHED_BATCH`` task it wakes, and no privilege is needed to take it. The whole rig on
+    it, on the otherwise idle 2-core development machine: the same publish 50-62 us,
+    ``per-node`` and ``sides`` 1.1-1.5x faster (the runner's main thread alone on it: no
+    change). But beside CPU-bound processes a woken batch task waits for theirs to end its
+    slice: with two of them, ``per-node`` ran 139-142 steps/s against 366-468. So it is not
+    the default (docs/performance.md, "Lockstep scheduling")."""
+    if policy != 'batch':
+        yield 'normal'
+        return
+    if not hasattr(os, 'sched_setscheduler'):  # pragma: no cover - not Linux
+        yield 'this system has no SCHED_BATCH (os.sched_setscheduler)'
+        return
+    if os.sched_getscheduler(0) != os.SCHED_OTHER:
+        yield f'left on scheduling policy {os.sched_getscheduler(0)}, not SCHED_OTHER'
+        return
+    already: set[int] = set()  # on SCHED_BATCH before: stays
+    moved = 0
+    why = 'no thread moved'
+    for tid in thread_ids():
+        try:
+            now = os.sched_getscheduler(tid)
+            if now == os.SCHED_BATCH:
+                already.add(tid)
+            if now != os.SCHED_OTHER:
+                continue
+            os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+        except OSError as exc:
+            why = f'SCHED_BATCH refused: {exc.strerror or exc}'
+            continue
+        moved += 1
+    try:
+        yield 'batch' if moved else why
+    finally:  # every thread on it now, also those started meanwhile, but those already on it
+        for tid in thread_ids():
+            with contextlib.suppress(OSError):
+                if tid not in already and os.sched_getscheduler(tid) == os.SCHED_BATCH:
+                    os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
 
 
 def set_affinity(cpus: Iterable[int]) -> str | None:

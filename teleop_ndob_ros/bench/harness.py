@@ -565,8 +565,9 @@ class BenchSettings:
     #: layouts whose max_rate_hz is searched and whose bare chain is measured
     ratio_layouts: tuple[str, ...] = LOCKSTEP_LAYOUTS
     raw_mcap_messages: int = 100_000
-    #: the recorder ladder also tries the goal rate of ``recorder_vs_raw_mcap`` (and one
-    #: between), from the same run's bare mcap writer (:func:`.ratios.recorder_ladder`)
+    #: the recorder ladder also tries the goal rate of ``recorder_vs_raw_mcap``, one rung
+    #: below it and one above, from the same run's bare mcap writer
+    #: (:func:`.ratios.recorder_ladder`)
     recorder_to_goal: bool = True
     #: the rates of ``realtime_bare`` (Hz)
     bare_rates_hz: tuple[float, ...] = REALTIME_RATES_HZ

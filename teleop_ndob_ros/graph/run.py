@@ -151,7 +151,7 @@ class GraphRun:
                 self.result.lockstep_sched = self.plan.record['lockstep_sched'] = sched
                 if sched not in ('batch', 'normal'):
                     self.progress.line(f'run: warning: lockstep_sched batch: {sched}; the rig '
-                                       'steps on the normal scheduler')
+                                       'steps on the scheduling it had')
             self._run()
 
     def _run(self) -> None:

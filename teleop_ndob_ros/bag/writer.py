@@ -363,24 +363,7 @@ class BagWriter:
         :raises BagWriteError: on an unknown topic or a failed write (e.g. disk full).
         """
         cid = topic if isinstance(topic, int) else self.channel_id(topic)
-        with self._lock:
-            if cid not in self._counts or log_time_ns < 0 or publish_time_ns < 0:
-                raise self._bad_message(cid, log_time_ns, publish_time_ns)
-            self._check_open()
-            pending = self._pending
-            if pending and log_time_ns < pending[-1][0]:
-                self._pending_sorted = False
-            pending.append((log_time_ns, len(pending), cid, data, publish_time_ns,
-                            sequence & 0xFFFFFFFF))
-            self._pending_bytes += len(data)
-            self._counts[cid] += 1
-            if self._min_ns is None or log_time_ns < self._min_ns:
-                self._min_ns = log_time_ns
-            if self._max_ns is None or log_time_ns > self._max_ns:
-                self._max_ns = log_time_ns
-            if self._pending_bytes >= self._chunk_size or (
-                    time.monotonic() - self._chunk_opened >= self._chunk_interval_s):
-                self._close_chunk()
+        self.write_many(((cid, data, log_time_ns, publish_time_ns, sequence),))
 
     def _bad_message(self, cid: int, log_time_ns: int, publish_time_ns: int) -> BagWriteError:
         if cid not in self._counts:
@@ -393,7 +376,7 @@ class BagWriter:
         sequence)``: the file holds what :meth:`write` of each in turn would give it (a
         chunk closes after the message that fills it), under one lock, and the wall-clock
         close of ``chunk_interval_s`` is checked once, after the last. The recorder's write
-        thread writes each batch it takes this way.
+        thread writes each batch it takes this way; :meth:`write` is one message of it.
 
         :raises BagWriteError: on an unknown channel id or a negative timestamp (the
             messages before it are written), or a failed write (e.g. disk full).
@@ -418,7 +401,6 @@ class BagWriter:
                         hi = log
                     self._pending_bytes += len(data)
                     if self._pending_bytes >= size:
-                        self._min_ns, self._max_ns = lo, hi
                         self._close_chunk()
                         pending = self._pending
             finally:

@@ -135,7 +135,23 @@ def test_baselines_measure_a_round_trip_and_a_bare_chain() -> None:
     assert rt['roundtrips'] > 0 and rt['rclpy_roundtrip_us'] > 0
     assert rt['rclpy_roundtrip_p99_us'] >= rt['rclpy_roundtrip_us']
     assert measure_bare_chain('single', 200) > 0
-    assert measure_bare_chain('single', 200, recorder=True) > 0
+    cpu: dict[str, float] = {}
+    assert measure_bare_chain('single', 200, recorder=True, cpu=cpu) > 0
+    # CPU time is real: some per step, and never more than the cores the run may use
+    assert cpu['cpu_us_per_step'] > 0
+    assert 0 < cpu['cores_used'] <= len(os.sched_getaffinity(0)) + 0.05
+
+
+def test_cpu_bound_is_the_ratio_at_every_core_busy() -> None:
+    from teleop_ndob_ros.bench.ratios import cpu_bound, ratio
+
+    # a rig at 4,000 us of CPU a step on 2 cores steps at most 500 steps/s: beside a bare
+    # chain of 1,250 steps/s its ratio cannot pass 0.4, whatever it waits for
+    assert cpu_bound(2, 4000.0, 1250.0) == pytest.approx(0.4)
+    # a run that used 1.6 of the 2 cores reached 0.8 of its bound
+    steps_per_s = 1.6 / 4000e-6
+    assert ratio(steps_per_s, 1250.0) == pytest.approx(0.8 * cpu_bound(2, 4000.0, 1250.0))
+    assert cpu_bound(2, None, 1250.0) is None and cpu_bound(2, 4000.0, None) is None
 
 
 def test_bare_realtime_graph_runs_the_rigs_shape_in_each_process_of_the_layout() -> None:
@@ -196,8 +212,12 @@ def test_recorder_ratio_has_the_bare_subscribers_ceiling_beside_it() -> None:
 
     raw = {'raw_mcap_msgs_per_s': 160_000.0, 'raw_mcap_cpu_us_per_msg': 6.2}
     out = recorder_vs_raw_mcap({'recorder_msgs_per_s': 40_000.0,
-                                'bare_subscriber_msgs_per_s': 80_000.0}, raw)
+                                'bare_subscriber_msgs_per_s': 80_000.0,
+                                'publisher_msgs_per_s': 84_000.0}, raw)
     assert out['ratio'] == 0.25 and out['ceiling_ratio'] == 0.5
+    # nothing can be recorded that was not sent: the publisher's ratio bounds both
+    assert out['publisher_ratio'] == pytest.approx(0.525)
+    assert out['publisher_ratio'] >= out['ceiling_ratio'] >= out['ratio']
     assert out['raw_mcap_cpu_us_per_msg'] == 6.2
     # the recorder dropped at every rung: no figure, and no ratio made up from it
     none = recorder_vs_raw_mcap({'recorder_msgs_per_s': None,

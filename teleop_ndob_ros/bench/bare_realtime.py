@@ -24,7 +24,6 @@ child processes.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -124,13 +123,6 @@ def _child(names: Sequence[str], domain_id: int, rate_hz: float) -> int:
         domain_id, prepare_realtime_process)
 
 
-def _cpu_s(pid: int) -> float:
-    """CPU time (s) of a process so far (user + system, all threads)."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-
-
 def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float, *,
                           cpu_affinity: str = CommonParams().cpu_affinity) -> dict[str, Any]:
     """The bare realtime graph in ``layout`` at ``rate_hz`` for ``duration_s``: the keys of
@@ -152,6 +144,7 @@ def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float, *,
     from ..graph.figures import timing_figures
     from ..graph.layout import process_groups
     from ..graph.placement import RunPlacement
+    from ..graph.processes import pid_cpu_s
     from ..nodes.coordinator import _counting_qos
     from ..nodes.qos import pub_qos
     from ..nodes.timing import prepare_realtime_process
@@ -201,12 +194,12 @@ def measure_bare_realtime(layout: str, rate_hz: float, duration_s: float, *,
             t_go = time.monotonic() + START_LEAD_NS / _NS
             while time.monotonic() < t_go:
                 ex.spin_once(timeout_sec=0.01)
-            cpu0 = {c.pid: _cpu_s(c.pid) for c in children}
+            cpu0 = {c.pid: (pid_cpu_s(c.pid) or 0.0) for c in children}
             p0, w0 = time.process_time(), time.monotonic()
             while time.monotonic() < w0 + duration_s:
                 ex.spin_once(timeout_sec=0.01)
             wall = time.monotonic() - w0
-            cpu = {g.name: 100.0 * (_cpu_s(c.pid) - cpu0[c.pid]) / wall
+            cpu = {g.name: 100.0 * ((pid_cpu_s(c.pid) or 0.0) - cpu0[c.pid]) / wall
                    for g, c in zip(groups, children, strict=True)}
             cpu['runner'] = 100.0 * (time.process_time() - p0) / wall
         finally:

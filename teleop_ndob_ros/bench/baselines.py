@@ -204,7 +204,10 @@ RELAYS = (
           (tp.MASTER_ACCEL, tp.MASTER_STATE)),
     Relay('slave_sim', (tp.CLOCK, tp.SLAVE_COMMAND), (tp.SLAVE_COMMAND,),
           (tp.SLAVE_STATE, tp.DISTURBANCE), first_on_clock=True),
-    Relay('ndob', (tp.CLOCK, tp.SLAVE_STATE), (tp.SLAVE_STATE,), (tp.DISTURBANCE_ESTIMATE,)),
+    # the rig's ndob publishes both estimates every step, the feedback one first
+    # (nodes/ndob.py: the TTC's last, as it closes the step)
+    Relay('ndob', (tp.CLOCK, tp.SLAVE_STATE), (tp.SLAVE_STATE,),
+          (tp.FEEDBACK_ESTIMATE, tp.DISTURBANCE_ESTIMATE)),
     Relay('ttc', (tp.CLOCK, tp.MASTER_ACCEL, tp.MASTER_STATE, tp.SLAVE_STATE,
                   tp.DISTURBANCE_ESTIMATE),
           (tp.MASTER_ACCEL, tp.MASTER_STATE, tp.SLAVE_STATE, tp.DISTURBANCE_ESTIMATE),
@@ -252,8 +255,15 @@ def _relay_main(names: Sequence[str], domain_id: int) -> int:
         domain_id)
 
 
+def _chain_cpu_s(children: Sequence[subprocess.Popen[bytes]]) -> float:
+    """CPU time (s) so far of this process and of every child process (all threads)."""
+    from ..graph.processes import own_cpu_s, pid_cpu_s
+
+    return own_cpu_s() + sum(pid_cpu_s(c.pid) or 0.0 for c in children)
+
+
 def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False,
-                       sched: str = 'normal') -> float:
+                       sched: str = 'normal', cpu: dict[str, float] | None = None) -> float:
     """Steps/s of the bare chain in ``layout`` (:mod:`teleop_ndob_ros.graph.layout`): the
     coordinator's /clock -> ... -> command -> next /clock, ``steps`` times, every process on
     the scheduling ``sched`` (``common.lockstep_sched``, whose default the rig's runs in the
@@ -262,7 +272,9 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False,
     :param recorder: also a bare recorder beside the coordinator, as the rig's recorder is
         in the runner: a subscription to /clock and every relay's output with the
         recorder's deep, reliable QoS that only counts, so each message is delivered to one
-        more reader in one more process, as in the rig; without it, no recorder."""
+        more reader in one more process, as in the rig; without it, no recorder.
+    :param cpu: if given, gets ``cpu_us_per_step`` (the CPU time of every process of the
+        chain over the timed steps, per step) and ``cores_used`` (the same over wall time)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -342,6 +354,7 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False,
             t_settle = time.monotonic() + 1.0
             while time.monotonic() < t_settle:
                 ex.spin_once(timeout_sec=0.05)
+            cpu0 = _chain_cpu_s(children)
             t0 = time.perf_counter()
             clock.publish(tick)
             t_stop = time.monotonic() + max(60.0, steps / 20.0)
@@ -349,7 +362,11 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False,
                 ex.spin_until_future_complete(done, timeout_sec=0.1)
             if not done.done():  # type: ignore[no-untyped-call]
                 raise TimeoutError(f'bare chain ({layout}): stalled at step {n["cmd"]}')
-            return steps / (n['t_end'] - t0)
+            wall = n['t_end'] - t0
+            if cpu is not None:
+                used = _chain_cpu_s(children) - cpu0
+                cpu.update(cpu_us_per_step=used / steps * 1e6, cores_used=used / wall)
+            return steps / wall
         finally:
             stop_graph(ex, ctx, (*local, coord), children, signal.SIGINT)
 

@@ -13,7 +13,8 @@ the same run and the ratio (:mod:`.baselines`):
 * ``offline_speedup_vs_naive``: the core loop / a naive numpy loop of the same equations;
 * ``rclpy_roundtrip_us``: a bare two-process ping-pong, same executor and QoS;
 * ``lockstep_efficiency``: per layout, lockstep steps/s / a bare chain of the same hops
-  with no work per hop;
+  with no work per hop; beside it both CPU times per step and ``cpu_bound``, the ratio the
+  rig's CPU per step allows on this machine's cores;
 * ``realtime_bare``: per realtime rate, the bare realtime graph (the rig's timers, topics,
   QoS and processes in the default realtime layout, no work per hop; :mod:`.bare_realtime`)
   beside the rig's figures at that rate: what rclpy and the machine miss before any work;
@@ -372,9 +373,13 @@ def _measured(res: Any) -> bool:
             and not any(f.cause == 'run_error' for f in v.findings))
 
 
-def measure_lockstep(duration_s: float, errors: list[str],
-                     deadline: float) -> dict[str, dict[str, float | None]]:
-    """Lockstep steps/s of the paper graph at 1 kHz, per layout and executor."""
+def measure_lockstep(duration_s: float, errors: list[str], deadline: float,
+                     cpu_us: dict[str, float] | None = None
+                     ) -> dict[str, dict[str, float | None]]:
+    """Lockstep steps/s of the paper graph at 1 kHz, per layout and executor.
+
+    :param cpu_us: if given, gets per layout the CPU time of every process of the events
+        executor's run (nodes and runner) per step, in us."""
     out: dict[str, dict[str, float | None]] = {
         lay: dict.fromkeys(LOCKSTEP_EXECUTORS) for lay in LOCKSTEP_LAYOUTS}
     for lay in LOCKSTEP_LAYOUTS:
@@ -386,6 +391,8 @@ def measure_lockstep(duration_s: float, errors: list[str],
                 res = _run_graph(timing='lockstep', duration_s=duration_s, rate_hz=1000.0,
                                  layout=lay, executor=ex)
                 out[lay][ex] = float(res.steps_per_s)
+                if cpu_us is not None and ex == 'events' and res.steps_per_s > 0:
+                    cpu_us[lay] = sum(res.cpu_pct.values()) / 100.0 / res.steps_per_s * 1e6
             except Exception as exc:
                 errors.append(f'lockstep {lay}/{ex}: {type(exc).__name__}: {exc}')
     return out
@@ -654,10 +661,12 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
         graph_ok = False
         errors.append(f'graph: teleop_ndob_ros.graph.runner is not available '
                       f'({type(exc).__name__}: {exc}); lockstep and realtime figures are null')
+    lockstep_cpu_us: dict[str, float] = {}
     if graph_ok:
         say('lockstep graph')
         with _part('lockstep', errors):
-            result['lockstep_steps_per_s'] = measure_lockstep(st.lockstep_s, errors, deadline)
+            result['lockstep_steps_per_s'] = measure_lockstep(st.lockstep_s, errors, deadline,
+                                                              lockstep_cpu_us)
         say('realtime graph')
         with _part('realtime', errors):
             result['realtime'] = measure_realtime(st.realtime_s, errors, deadline)
@@ -676,7 +685,7 @@ def run_bench(*, quick: bool = False, progress: Callable[[str], None] | None = N
 
             result['lockstep_efficiency'] = lockstep_efficiency(
                 st.ratio_layouts, result['lockstep_steps_per_s'], st.bare_chain_steps, errors,
-                deadline)
+                deadline, lockstep_cpu_us)
         say('max realtime rate per layout')
         with _part('max_rate_hz', errors):
             result['max_rate_hz'] = measure_max_rates(st, result.get('rclpy_roundtrip_us'),

@@ -7,6 +7,7 @@ that a figure from a slow or busy machine can still be compared with one from an
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -22,30 +23,64 @@ def ratio(a: float | None, b: float | None) -> float | None:
     return a / b
 
 
+#: the issue's goal for ``lockstep_efficiency`` (issue 12)
+LOCKSTEP_EFFICIENCY_GOAL = 0.7
+
+
+def cpu_bound(cores: int, rig_cpu_us_per_step: float | None,
+              bare_steps_per_s: float | None) -> float | None:
+    """The highest ``lockstep_efficiency`` a rig spending ``rig_cpu_us_per_step`` of CPU
+    (all its processes) on a step can reach on ``cores`` CPUs beside a bare chain of
+    ``bare_steps_per_s``: even with every core busy it steps at most ``cores /
+    cpu_per_step``. Its achieved ratio over this bound is the share of the cores it used."""
+    if not rig_cpu_us_per_step or rig_cpu_us_per_step <= 0:
+        return None
+    return ratio(cores * 1e6 / rig_cpu_us_per_step, bare_steps_per_s)
+
+
 def lockstep_efficiency(layouts: Sequence[str], lockstep: dict[str, dict[str, float | None]],
-                        steps: int, errors: list[str], deadline: float
+                        steps: int, errors: list[str], deadline: float,
+                        rig_cpu_us: Mapping[str, float] | None = None
                         ) -> dict[str, dict[str, float | None]]:
     """Per layout: lockstep steps/s (events executor), the bare chain's steps/s in the same
     layout, and their ratio (``ratio``, the issue's figure); and the same bare chain with a
     bare recorder beside the coordinator (``bare_chain_with_recorder_steps_per_s``: every
     message also delivered to the runner's process, as the rig's recorder has it) and the
-    ratio to that (``ratio_with_recorder``)."""
+    ratio to that (``ratio_with_recorder``).
+
+    Beside them the CPU of a step, every process together (us): the rig's
+    (``rig_cpu_us_per_step``, from ``rig_cpu_us``) and each bare chain's; ``cpu_bound``, the
+    highest ratio the rig's CPU per step allows on the ``cores`` this process may use
+    (:func:`cpu_bound`); and ``rig_cpu_us_per_step_at_goal``, the CPU per step at which that
+    bound is :data:`LOCKSTEP_EFFICIENCY_GOAL`."""
+    cores = len(os.sched_getaffinity(0))
     out: dict[str, dict[str, float | None]] = {}
     for lay in layouts:
         fig = (lockstep.get(lay) or {}).get('events')
         bare: dict[bool, float | None] = {False: None, True: None}
+        cpu: dict[bool, dict[str, float]] = {False: {}, True: {}}
         for rec in (False, True):
             if time.monotonic() > deadline:
                 errors.append(f'lockstep_efficiency {lay}: skipped, out of time budget')
                 break
             try:
-                bare[rec] = baselines.measure_bare_chain(lay, steps, recorder=rec)
+                bare[rec] = baselines.measure_bare_chain(lay, steps, recorder=rec,
+                                                         cpu=cpu[rec])
             except Exception as exc:
                 errors.append(f'lockstep_efficiency {lay}: {type(exc).__name__}: {exc}')
+        rig_cpu = (rig_cpu_us or {}).get(lay)
+        b = bare[False]
+        goal_cpu = ratio(cores * 1e6, LOCKSTEP_EFFICIENCY_GOAL * b if b else None)
         out[lay] = {'lockstep_steps_per_s': fig, 'bare_chain_steps_per_s': bare[False],
                     'ratio': ratio(fig, bare[False]),
                     'bare_chain_with_recorder_steps_per_s': bare[True],
-                    'ratio_with_recorder': ratio(fig, bare[True])}
+                    'ratio_with_recorder': ratio(fig, bare[True]),
+                    'rig_cpu_us_per_step': rig_cpu,
+                    'bare_chain_cpu_us_per_step': cpu[False].get('cpu_us_per_step'),
+                    'bare_chain_with_recorder_cpu_us_per_step':
+                        cpu[True].get('cpu_us_per_step'),
+                    'cores': float(cores), 'cpu_bound': cpu_bound(cores, rig_cpu, bare[False]),
+                    'rig_cpu_us_per_step_at_goal': goal_cpu}
     return out
 
 
@@ -116,12 +151,17 @@ def recorder_vs_raw_mcap(rec: dict[str, Any] | None, raw: dict[str, float]
     """The recorder's loss-free msg/s beside the bare mcap writer's on the same messages
     (and the writer's CPU per message); ``ceiling_ratio``: a bare rclpy subscriber's (the
     recorder's take path, no writing) loss-free msg/s on the same publisher over the same
-    writer's, the highest ratio the ladder could show for any rclpy recorder in this run."""
+    writer's, the highest ratio the ladder could show for any rclpy recorder in this run;
+    ``publisher_ratio``: the benchmark publisher's highest achieved send rate (at any rung,
+    beside the recorder or the bare subscriber) over the writer's: no recorder can record
+    more than was sent."""
     fig = (rec or {}).get('recorder_msgs_per_s')
     bare = (rec or {}).get('bare_subscriber_msgs_per_s')
+    sent = (rec or {}).get('publisher_msgs_per_s')
     raw_rate = raw.get('raw_mcap_msgs_per_s')
     return {'recorder_msgs_per_s': fig, **raw, 'ratio': ratio(fig, raw_rate),
             'bare_subscriber_msgs_per_s': bare, 'ceiling_ratio': ratio(bare, raw_rate),
+            'publisher_msgs_per_s': sent, 'publisher_ratio': ratio(sent, raw_rate),
             'goal_ratio': RECORDER_GOAL_RATIO}
 
 

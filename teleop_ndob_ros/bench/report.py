@@ -59,6 +59,14 @@ def markdown(result: dict[str, Any]) -> str:
                          f"{_fmt(eff.get('ratio'), '.2f')}; "
                          f"{_fmt(eff.get('bare_chain_with_recorder_steps_per_s'))}; "
                          f"{_fmt(eff.get('ratio_with_recorder'), '.2f')})"))
+            rows.append((f'lockstep {lay}, CPU us per step, all processes (bare chain; with a '
+                         "bare recorder; the ratio the rig's CPU allows on "
+                         f"{_fmt(eff.get('cores'))} cores; the rig's CPU per step for 0.7)",
+                         f"{_fmt(eff.get('rig_cpu_us_per_step'))} "
+                         f"({_fmt(eff.get('bare_chain_cpu_us_per_step'))}; "
+                         f"{_fmt(eff.get('bare_chain_with_recorder_cpu_us_per_step'))}; "
+                         f"{_fmt(eff.get('cpu_bound'), '.2f')}; "
+                         f"{_fmt(eff.get('rig_cpu_us_per_step_at_goal'))})"))
     rt = r.get('rclpy_roundtrip_us') or {}
     rows.append(('rclpy round trip, two processes, us (p99; in-process hop)',
                  f"{_fmt(rt.get('rclpy_roundtrip_us'))} ({_fmt(rt.get('rclpy_roundtrip_p99_us'))};"
@@ -80,9 +88,11 @@ def markdown(result: dict[str, Any]) -> str:
                      + f" ({_fmt(fig.get('cpu_ratio'), '.2f')})"))
     rv = r.get('recorder_vs_raw_mcap') or {}
     rows.append(('recorder, msg/s without loss (bare mcap writer; ratio; a bare subscriber '
-                 'over the writer: the ceiling; the goal)',
+                 "over the writer: the ceiling; the publisher's highest send rate over the "
+                 'writer; the goal)',
                  f"{_fmt(r['recorder_msgs_per_s'])} ({_fmt(rv.get('raw_mcap_msgs_per_s'))}; "
                  f"{_fmt(rv.get('ratio'), '.2f')}; {_fmt(rv.get('ceiling_ratio'), '.2f')}; "
+                 f"{_fmt(rv.get('publisher_ratio'), '.2f')}; "
                  f"{_fmt(rv.get('goal_ratio'), '.2f')})"))
     rungs = (r.get('recorder_rungs') or {})
     if rungs:

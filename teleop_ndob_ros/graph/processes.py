@@ -83,11 +83,7 @@ class NodeProcess:
 
     def cpu_s(self) -> float | None:
         """User + system CPU time so far (s), None once gone."""
-        try:
-            fields = Path(f'/proc/{self.pid}/stat').read_text().rsplit(')', 1)[1].split()
-        except OSError:
-            return None
-        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+        return pid_cpu_s(self.pid)
 
     def log_tail(self, lines: int = 15) -> str:
         try:
@@ -137,6 +133,16 @@ def proc_state(pid: int) -> str | None:
         return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
     except (OSError, IndexError):
         return None
+
+
+def pid_cpu_s(pid: int) -> float | None:
+    """User + system CPU time (s) of process ``pid`` so far, all its threads; None once
+    gone."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def own_cpu_s() -> float:

@@ -136,10 +136,12 @@ def test_baselines_measure_a_round_trip_and_a_bare_chain() -> None:
     assert rt['rclpy_roundtrip_p99_us'] >= rt['rclpy_roundtrip_us']
     assert measure_bare_chain('single', 200) > 0
     cpu: dict[str, float] = {}
-    assert measure_bare_chain('single', 200, recorder=True, cpu=cpu) > 0
-    # CPU time is real: some per step, and never more than the cores the run may use
+    assert measure_bare_chain('single', 1000, recorder=True, cpu=cpu) > 0
+    # CPU time is real: some per step, and never more than the cores the run may use over
+    # its wall time (within a clock tick at each of the two reads)
     assert cpu['cpu_us_per_step'] > 0
-    assert 0 < cpu['cores_used'] <= len(os.sched_getaffinity(0)) + 0.05
+    tick_s = 1.0 / os.sysconf('SC_CLK_TCK')
+    assert cpu['cpu_s'] <= len(os.sched_getaffinity(0)) * cpu['wall_s'] + 2 * tick_s
 
 
 def test_cpu_bound_is_the_ratio_at_every_core_busy() -> None:

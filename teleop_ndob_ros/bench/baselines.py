@@ -273,8 +273,9 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False,
         in the runner: a subscription to /clock and every relay's output with the
         recorder's deep, reliable QoS that only counts, so each message is delivered to one
         more reader in one more process, as in the rig; without it, no recorder.
-    :param cpu: if given, gets ``cpu_us_per_step`` (the CPU time of every process of the
-        chain over the timed steps, per step) and ``cores_used`` (the same over wall time)."""
+    :param cpu: if given, gets ``cpu_s`` (the CPU time of every process of the chain over
+        the ``wall_s`` of the timed steps; /proc's clock ticks, 10 ms on Linux),
+        ``cpu_us_per_step`` and ``cores_used`` (over wall time)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.experimental import EventsExecutor
@@ -365,7 +366,8 @@ def measure_bare_chain(layout: str, steps: int, *, recorder: bool = False,
             wall = n['t_end'] - t0
             if cpu is not None:
                 used = _chain_cpu_s(children) - cpu0
-                cpu.update(cpu_us_per_step=used / steps * 1e6, cores_used=used / wall)
+                cpu.update(cpu_us_per_step=used / steps * 1e6, cores_used=used / wall,
+                           cpu_s=used, wall_s=wall)
             return steps / wall
         finally:
             stop_graph(ex, ctx, (*local, coord), children, signal.SIGINT)
